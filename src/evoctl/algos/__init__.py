@@ -1,0 +1,1 @@
+"""Learning algorithms: PPO (high level) and its building blocks."""

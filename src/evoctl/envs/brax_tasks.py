@@ -1,0 +1,77 @@
+"""The 11 Brax tasks on MJX, re-timed to 500 Hz, without control cost (SPEC §3).
+
+Where a task takes `ctrl_cost_weight` it is set to 0. Where Brax hard-codes the control cost (reacher, pusher,
+humanoidstandup) the reward is rebuilt from the task's own reward terms in `state.metrics`, leaving out the
+control term, so the result is exact rather than a subtraction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+from brax.envs import (
+    ant,
+    half_cheetah,
+    hopper,
+    humanoid,
+    humanoidstandup,
+    inverted_double_pendulum,
+    inverted_pendulum,
+    pusher,
+    reacher,
+    swimmer,
+    walker2d,
+)
+from brax.envs.base import PipelineEnv, State
+
+from evoctl.envs.core import EnvOptions, EvoEnv, RewardFn, retime
+
+
+@dataclasses.dataclass(frozen=True)
+class BraxTask:
+    env_cls: Callable[..., PipelineEnv]
+    kwargs: tuple[tuple[str, object], ...] = ()  # extra constructor arguments (removing the control cost)
+    reward_fn: RewardFn | None = None  # rebuilds the reward where the control cost is hard-coded
+    description: str = ""
+
+
+def _reacher_reward(state: State):
+    return state.metrics["reward_dist"]
+
+
+def _pusher_reward(state: State):
+    # Brax: reward_dist + 0.1 * reward_ctrl + 0.5 * reward_near
+    return state.metrics["reward_dist"] + 0.5 * state.metrics["reward_near"]
+
+
+def _humanoidstandup_reward(state: State):
+    # Brax: uph_cost + 1 - quad_ctrl_cost
+    return state.metrics["reward_linup"] + 1.0
+
+
+NO_CTRL_COST = (("ctrl_cost_weight", 0.0),)
+
+BRAX_TASKS: dict[str, BraxTask] = {
+    "ant": BraxTask(ant.Ant, NO_CTRL_COST, description="quadruped locomotion"),
+    "halfcheetah": BraxTask(half_cheetah.Halfcheetah, NO_CTRL_COST, description="planar running"),
+    "hopper": BraxTask(hopper.Hopper, NO_CTRL_COST, description="planar hopping"),
+    "humanoid": BraxTask(humanoid.Humanoid, NO_CTRL_COST, description="humanoid running"),
+    "humanoidstandup": BraxTask(
+        humanoidstandup.HumanoidStandup, reward_fn=_humanoidstandup_reward, description="humanoid getting up"
+    ),
+    "inverted_pendulum": BraxTask(inverted_pendulum.InvertedPendulum, description="cart-pole balance"),
+    "inverted_double_pendulum": BraxTask(
+        inverted_double_pendulum.InvertedDoublePendulum, description="double cart-pole balance"
+    ),
+    "pusher": BraxTask(pusher.Pusher, reward_fn=_pusher_reward, description="7-DoF arm pushing a puck"),
+    "reacher": BraxTask(reacher.Reacher, reward_fn=_reacher_reward, description="2-DoF arm reaching"),
+    "swimmer": BraxTask(swimmer.Swimmer, NO_CTRL_COST, description="3-link swimmer"),
+    "walker2d": BraxTask(walker2d.Walker2d, NO_CTRL_COST, description="planar walking"),
+}
+
+
+def make_brax_task(name: str, options: EnvOptions) -> EvoEnv:
+    task = BRAX_TASKS[name]
+    env = task.env_cls(backend="mjx", n_frames=1, **dict(task.kwargs))
+    return EvoEnv(retime(env), name, options, task.reward_fn)

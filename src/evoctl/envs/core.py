@@ -1,0 +1,180 @@
+"""The 500 Hz environment layer shared by every task (SPEC §2–4).
+
+Every registered env is a Brax `Env` run on the MJX backend at `SIM_DT` = 0.002 s with one physics step per env
+step, wrapped by `EvoEnv`, which fixes the episode at `episode_sim_steps` simulator steps, removes the control
+cost where the task hard-codes it, and exposes what controllers need (actuated joints' addresses, ranges,
+gears and PD gains) so that no controller has per-env code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State, Wrapper
+
+SIM_DT = 0.002  # seconds: 500 Hz, one physics step per low-level step (paper)
+SUBSTEPS = 16  # simulator steps per high-level step: 31.25 Hz (paper)
+EPISODE_SIM_STEPS = 1000  # 2 s episodes (paper)
+UNLIMITED_JOINT_RANGE = (-np.pi, np.pi)  # what a PD target of [-1, 1] spans on an unlimited joint [ours]
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"env.{name} must be > 0, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvOptions:
+    """Options every env takes; `make_env(name, **overrides)` and `conf/env/*.yaml` set them.
+
+    kp: PD proportional gain in normalized torque units per radian (paper: 1.0).
+    dampratio: zeta of the critical-damping rule for Kd (paper: 1.0, MuJoCo's `dampratio`).
+    """
+
+    episode_sim_steps: int = EPISODE_SIM_STEPS
+    kp: float = 1.0
+    dampratio: float = 1.0
+
+    def __post_init__(self):
+        if not isinstance(self.episode_sim_steps, int) or self.episode_sim_steps <= 0:
+            raise ValueError(f"env.episode_sim_steps must be a positive int, got {self.episode_sim_steps!r}")
+        _check_positive("kp", self.kp)
+        _check_positive("dampratio", self.dampratio)
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyOptions(EnvOptions):
+    """Options of the safety envs [ours]: an obstacle in `obstacle_prob` of the episodes (drawn per episode);
+    a simulator step whose obstacle contact force exceeds `force_threshold` (N) costs `violation_penalty`
+    reward and counts as one violation."""
+
+    obstacle_prob: float = 0.25
+    force_threshold: float = 1.0
+    violation_penalty: float = 1.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0.0 <= self.obstacle_prob <= 1.0:
+            raise ValueError(f"env.obstacle_prob must be in [0, 1], got {self.obstacle_prob!r}")
+        if not self.force_threshold >= 0.0:
+            raise ValueError(f"env.force_threshold must be >= 0 (newtons), got {self.force_threshold!r}")
+        if not self.violation_penalty >= 0.0:
+            raise ValueError(f"env.violation_penalty must be >= 0, got {self.violation_penalty!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatedJoints:
+    """Per-actuator facts, in actuator order (numpy, static). Each actuator drives one joint (checked)."""
+
+    names: tuple[str, ...]
+    qpos_adr: np.ndarray  # [num_actuators] int, index into qpos
+    qvel_adr: np.ndarray  # [num_actuators] int, index into qvel
+    limited: np.ndarray  # [num_actuators] bool
+    range_low: np.ndarray  # [num_actuators] joint range (rad or m); ±pi where unlimited
+    range_high: np.ndarray
+    gear: np.ndarray  # [num_actuators] actuator gear g_j
+    reflected_inertia: np.ndarray  # [num_actuators] m_j = 1 / (M^-1)_jj at qpos0
+    kp: np.ndarray  # [num_actuators]
+    kd: np.ndarray  # [num_actuators]
+
+
+def compute_reflected_inertia(mj_model: mujoco.MjModel, dof_adr: np.ndarray) -> np.ndarray:
+    """m_j = 1 / (M^-1)_jj at qpos0, M the joint-space inertia with armature: the quantity MuJoCo's
+    `dampratio` uses. (M_jj instead would over-damp coupled joints: 2.7x on the hopper's thigh.)"""
+    data = mujoco.MjData(mj_model)
+    mujoco.mj_forward(mj_model, data)
+    mass = np.zeros((mj_model.nv, mj_model.nv))
+    mujoco.mj_fullM(mj_model, data, mass)
+    inv_mass = np.linalg.inv(mass)
+    return 1.0 / inv_mass[dof_adr, dof_adr]
+
+
+def compute_pd_gains(
+    reflected_inertia: np.ndarray, gear: np.ndarray, kp: float = 1.0, dampratio: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Kp and Kd in normalized torque units (SPEC §4).
+
+    The joint feels stiffness g*Kp and damping g*Kd, so critical damping g*Kd = 2*zeta*sqrt(g*Kp*m) gives
+    Kd = 2*zeta*sqrt(Kp*m/g).
+    """
+    kp_arr = np.full_like(gear, kp, dtype=np.float64)
+    kd = 2.0 * dampratio * np.sqrt(kp_arr * reflected_inertia / gear)
+    return kp_arr, kd
+
+
+def actuated_joints(mj_model: mujoco.MjModel, kp: float = 1.0, dampratio: float = 1.0) -> ActuatedJoints:
+    if np.any(mj_model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT):
+        raise ValueError("every actuator must drive a joint (trntype mjTRN_JOINT)")
+    joint_ids = mj_model.actuator_trnid[:, 0]
+    qpos_adr = mj_model.jnt_qposadr[joint_ids].astype(np.int32)
+    qvel_adr = mj_model.jnt_dofadr[joint_ids].astype(np.int32)
+    limited = mj_model.jnt_limited[joint_ids].astype(bool)
+    low = np.where(limited, mj_model.jnt_range[joint_ids, 0], UNLIMITED_JOINT_RANGE[0])
+    high = np.where(limited, mj_model.jnt_range[joint_ids, 1], UNLIMITED_JOINT_RANGE[1])
+    gear = mj_model.actuator_gear[:, 0].astype(np.float64)
+    inertia = compute_reflected_inertia(mj_model, qvel_adr)
+    kp_arr, kd = compute_pd_gains(inertia, gear, kp, dampratio)
+    names = tuple(mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in joint_ids)
+    return ActuatedJoints(names, qpos_adr, qvel_adr, limited, low, high, gear, inertia, kp_arr, kd)
+
+
+RewardFn = Callable[[State], jax.Array]
+
+
+class EvoEnv(Wrapper):
+    """A Brax env at 500 Hz with a fixed episode length and the facts controllers need.
+
+    `step` sets `done` at `episode_sim_steps` (or earlier on the task's own termination) and
+    `info["truncation"]` = 1 where the episode ended by the time limit only. It does not auto-reset:
+    the training wrappers do.
+    """
+
+    def __init__(self, env: Env, name: str, options: EnvOptions, reward_fn: RewardFn | None = None):
+        super().__init__(env)
+        self.name = name
+        self.options = options
+        self._reward_fn = reward_fn
+        self.joints = actuated_joints(self.mj_model, options.kp, options.dampratio)
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self.env.unwrapped.sys.mj_model
+
+    @property
+    def sim_dt(self) -> float:
+        return float(self.env.unwrapped.sys.opt.timestep)
+
+    @property
+    def episode_sim_steps(self) -> int:
+        return self.options.episode_sim_steps
+
+    def pd_gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd): [action_size] arrays over the actuated joints in actuator order."""
+        return self.joints.kp, self.joints.kd
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        info = {**state.info, "steps": jnp.zeros((), jnp.int32), "truncation": jnp.zeros(())}
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        steps = state.info["steps"] + 1
+        state = self.env.step(state, action)
+        if self._reward_fn is not None:
+            state = state.replace(reward=self._reward_fn(state))
+        timeout = (steps >= self.options.episode_sim_steps).astype(jnp.float32)
+        task_done = state.done.astype(jnp.float32)
+        info = {**state.info, "steps": steps, "truncation": timeout * (1.0 - task_done)}
+        return state.replace(done=jnp.maximum(task_done, timeout), info=info)
+
+
+def retime(env: Env, sim_dt: float = SIM_DT) -> Env:
+    """Sets the physics timestep to `sim_dt` on the env's MJX system and its MuJoCo model."""
+    env.sys = env.sys.tree_replace({"opt.timestep": sim_dt})
+    env.sys.mj_model.opt.timestep = sim_dt
+    return env
