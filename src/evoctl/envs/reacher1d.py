@@ -16,6 +16,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
@@ -38,7 +39,9 @@ class Reacher1D(PipelineEnv):
     def __init__(
         self, xml: str = "reacher1d.xml", fixed_goal: float | None = None, fixed_start: bool = False
     ):
-        sys = mjcf.load(ASSETS / xml).tree_replace({"opt.timestep": SIM_DT})
+        # not mjcf.load: its body fusing would weld the mocap obstacle to the world
+        model = mujoco.MjModel.from_xml_path(str(ASSETS / xml))
+        sys = mjcf.load_model(model).tree_replace({"opt.timestep": SIM_DT})
         super().__init__(sys=sys, backend="mjx", n_frames=1)
         self._fixed_goal = fixed_goal
         self._fixed_start = fixed_start

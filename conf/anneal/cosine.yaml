@@ -1,0 +1,2 @@
+# alpha schedule, see evoctl.config.AnnealConfig (SPEC §5).
+schedule: cosine

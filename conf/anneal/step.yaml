@@ -1,0 +1,3 @@
+# alpha schedule, see evoctl.config.AnnealConfig (SPEC §5).
+schedule: step
+steps: 4     # plateaus of the staircase

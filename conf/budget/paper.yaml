@@ -1,0 +1,6 @@
+# The paper's budget: 1M high-level steps in K = 8 sections, PGPE at 512 x 16 (SPEC §5). A GPU job.
+name: paper
+hl_steps: 1000000
+sections: 8
+ppo_chunks: 4
+eval_episodes: 128

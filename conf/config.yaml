@@ -1,0 +1,23 @@
+# evoctl train: EvoControl and its baselines (SPEC §1). Every value is typed by evoctl.config's schemas.
+defaults:
+  - train_schema
+  - env: reacher1d
+  - lowlevel: mlp
+  - ppo: default
+  - pgpe: default
+  - anneal: linear
+  - budget: paper
+  - _self_
+
+seed: 0
+# resume: a run directory; continues from its latest complete checkpoint with the config saved there.
+resume: null
+
+hydra:
+  run:
+    dir: runs/${env.name}-${lowlevel.name}-seed${seed}-${now:%Y%m%d-%H%M%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env.name}-${lowlevel.name}-seed${seed}
+  job:
+    chdir: false

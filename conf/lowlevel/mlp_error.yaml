@@ -1,0 +1,2 @@
+# EvoControl: MLP(q_target - q, qdot) (SPEC §4)
+name: mlp_error

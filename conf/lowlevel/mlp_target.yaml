@@ -1,0 +1,2 @@
+# EvoControl: MLP(hl_action) (SPEC §4)
+name: mlp_target

@@ -1,0 +1,2 @@
+# PD Position Delta (SPEC §4)
+name: pd_delta

@@ -1,0 +1,2 @@
+# PD Position & Kp (SPEC §4)
+name: pd_kp

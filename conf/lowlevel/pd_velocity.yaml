@@ -1,0 +1,2 @@
+# PD Integrated Velocity (SPEC §4)
+name: pd_velocity

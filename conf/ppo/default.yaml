@@ -1,0 +1,15 @@
+# High-level PPO: PureJaxRL's hyper-parameters, as in the paper (SPEC §5).
+learning_rate: 3.0e-4
+num_envs: 1024
+num_steps: 10          # high-level steps per rollout
+update_epochs: 4
+num_minibatches: 8
+gamma: 0.99
+gae_lambda: 0.95
+clip_eps: 0.2
+ent_coef: 0.0
+vf_coef: 0.5
+max_grad_norm: 0.5
+anneal_lr: false
+hidden_sizes: [256, 256]  # [ours]: PureJaxRL's continuous-control actor-critic
+normalize_obs: true       # running mean/std of the high-level observation

@@ -1,0 +1,112 @@
+"""The `evoctl` command: `train` (a Hydra app), `eval`, `envs`.
+
+Hydra owns `train`'s command line (overrides, `-m` multirun, `--cfg job`...). This module is the only place that
+sees a DictConfig: it turns it into the frozen `TrainConfig` before any JAX work.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+USAGE = """usage: evoctl <command> [args]
+
+commands:
+  train [overrides]      train a bi-level controller (Hydra: env=ant lowlevel=mlp seed=0, -m for sweeps)
+  train resume=<run_dir> continue an interrupted run from its latest checkpoint
+  eval runs=<dirs> ...   evaluate runs into normalized-score CSVs
+  envs                   list the registered environments with their sizes and PD gains
+"""
+
+
+def config_dir() -> str:
+    """conf/ of the source tree, or the copy packaged into the wheel."""
+    packaged = Path(__file__).parent / "conf"
+    source = Path(__file__).parents[2] / "conf"
+    return str(packaged if packaged.is_dir() else source)
+
+
+def _train(argv: list[str]) -> None:
+    import hydra
+
+    from evoctl.config import register_schemas
+
+    argv = _resume_overrides(argv)
+    register_schemas()
+
+    @hydra.main(config_path=config_dir(), config_name="config", version_base="1.3")
+    def train_app(cfg):
+        from evoctl.config import to_train_config
+        from evoctl.train import run_training
+
+        try:
+            train_cfg = to_train_config(cfg)
+        except ValueError as err:
+            raise SystemExit(f"evoctl train: invalid config: {err}") from None
+        run_training(train_cfg)
+
+    sys.argv = ["evoctl train", *argv]
+    train_app()
+
+
+def _resume_overrides(argv: list[str]) -> list[str]:
+    """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again."""
+    resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
+    if not resume:
+        return argv
+    from evoctl.checkpoint import check_run_dir
+
+    run_dir = Path(resume[-1]).resolve()
+    try:
+        check_run_dir(run_dir)
+    except ValueError as err:
+        raise SystemExit(f"evoctl train: {err}") from None
+    rest = [a for a in argv if not a.startswith("resume=")]
+    return [*rest, f"resume={run_dir}", f"hydra.run.dir={run_dir}"]
+
+
+def _envs(argv: list[str]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from evoctl.envs import REGISTRY, SUBSTEPS, env_names, make_env
+
+    table = Table(title=f"evoctl environments ({len(REGISTRY)})")
+    for column in ("env", "obs", "act", "sim_dt", "substeps", "episode", "Kd per joint (Kp = 1)", "about"):
+        table.add_column(column)
+    for name in env_names():
+        env = make_env(name)
+        _, kd = env.pd_gains()
+        table.add_row(
+            name,
+            str(env.observation_size),
+            str(env.action_size),
+            f"{env.sim_dt:g}",
+            str(SUBSTEPS),
+            str(env.episode_sim_steps),
+            " ".join(f"{k:.3g}" for k in kd),
+            REGISTRY[name].description,
+        )
+    Console(width=200).print(table)
+
+
+def _eval(argv: list[str]) -> None:
+    from evoctl.evaluate import main as eval_main
+
+    eval_main(argv)
+
+
+COMMANDS = {"train": _train, "eval": _eval, "envs": _envs}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        raise SystemExit(f"evoctl: unknown command {command!r}; valid: {', '.join(COMMANDS)}\n\n{USAGE}")
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    COMMANDS[command](rest)

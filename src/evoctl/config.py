@@ -1,0 +1,179 @@
+"""Typed configuration: the frozen dataclasses below `cli.py`, and their Hydra schemas.
+
+Hydra composes `conf/` YAML against mutable mirrors of these dataclasses (registered in the ConfigStore), so a
+wrong key or type fails at composition with the field's name; `to_train_config` then builds the frozen,
+hashable dataclasses whose `__post_init__` checks ranges and divisibility. No `DictConfig` goes further.
+Derived quantities are properties, never written back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from evoctl.algos.pgpe import PGPEConfig
+from evoctl.algos.ppo import PPOConfig
+from evoctl.envs import SUBSTEPS, make_options
+
+ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """`name` and the env's options; None means the env's own default (see `evoctl envs`)."""
+
+    name: str = "reacher1d"
+    episode_sim_steps: int = 1000
+    kp: float = 1.0
+    dampratio: float = 1.0
+    obstacle_prob: float | None = None
+    force_threshold: float | None = None
+    violation_penalty: float | None = None
+
+    def __post_init__(self):
+        make_options(self.name, **self.overrides)  # unknown env, option or range: a clear ValueError
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        fields = dataclasses.asdict(self)
+        fields.pop("name")
+        return {k: v for k, v in fields.items() if v is not None}
+
+
+@dataclasses.dataclass(frozen=True)
+class LowLevelConfig:
+    """The low-level controller (SPEC §4): `name` from `evoctl.controllers.CONTROLLERS`."""
+
+    name: str = "mlp"
+
+    def __post_init__(self):
+        from evoctl.controllers import CONTROLLERS
+
+        if self.name not in CONTROLLERS:
+            raise ValueError(f"unknown lowlevel {self.name!r}; valid: {', '.join(sorted(CONTROLLERS))}")
+
+
+@dataclasses.dataclass(frozen=True)
+class AnnealConfig:
+    """alpha (the PD share of the low-level torque) over training progress p in [0, 1] (SPEC §5).
+
+    linear: 1 - p; cosine: (1 + cos(pi p)) / 2; step: 1 - floor(p * steps) / steps; none: 0 throughout
+    (the "no PD pre-training" ablation); fixed: `value` throughout.
+    """
+
+    schedule: str = "linear"
+    value: float = 0.5
+    steps: int = 4
+
+    def __post_init__(self):
+        if self.schedule not in ANNEAL_SCHEDULES:
+            raise ValueError(f"anneal.schedule={self.schedule!r}; valid: {', '.join(ANNEAL_SCHEDULES)}")
+        if not 0.0 <= self.value <= 1.0:
+            raise ValueError(f"anneal.value must be in [0, 1], got {self.value!r}")
+        if self.steps <= 0:
+            raise ValueError(f"anneal.steps must be a positive int, got {self.steps!r}")
+
+    def alpha(self, progress: float) -> float:
+        p = min(max(progress, 0.0), 1.0)
+        match self.schedule:
+            case "linear":
+                return 1.0 - p
+            case "cosine":
+                return 0.5 * (1.0 + math.cos(math.pi * p))
+            case "step":
+                return 1.0 - math.floor(p * self.steps) / self.steps
+            case "none":
+                return 0.0
+            case _:
+                return self.value
+
+
+@dataclasses.dataclass(frozen=True)
+class BudgetConfig:
+    """How long to train: `hl_steps` high-level (31.25 Hz) steps split into `sections` (K, SPEC §5).
+
+    `ppo_chunks` splits each section's PPO updates into jitted chunks between progress reports.
+    `eval_episodes` episodes are run at the end to report the final return.
+    """
+
+    name: str = "paper"
+    hl_steps: int = 1_000_000
+    sections: int = 8
+    ppo_chunks: int = 4
+    eval_episodes: int = 128
+
+    def __post_init__(self):
+        for name in ("hl_steps", "sections", "ppo_chunks", "eval_episodes"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"budget.{name} must be a positive int, got {getattr(self, name)!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    lowlevel: LowLevelConfig = dataclasses.field(default_factory=LowLevelConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    pgpe: PGPEConfig = dataclasses.field(default_factory=PGPEConfig)
+    anneal: AnnealConfig = dataclasses.field(default_factory=AnnealConfig)
+    budget: BudgetConfig = dataclasses.field(default_factory=BudgetConfig)
+    seed: int = 0
+    resume: str | None = None
+
+    def ppo_updates_per_section(self, substeps: int = SUBSTEPS) -> int:
+        """PPO iterations per section. A PPO step is `substeps` simulator steps, so torque_500hz (substeps 1)
+        gets the same simulator-step budget: 16x the PPO steps [ours]. Rounded to the nearest whole update
+        (the paper's 1M / 8 / 10240 = 12.2 gives 12), at least one."""
+        ppo_steps = self.budget.hl_steps * (SUBSTEPS / substeps) / self.budget.sections
+        return max(1, round(ppo_steps / self.ppo.batch_size))
+
+
+def _mirror(cls: type, name: str | None = None) -> type:
+    """A mutable copy of a frozen config dataclass, for OmegaConf (which makes frozen ones read-only)."""
+    hints = typing.get_type_hints(cls)
+    fields = []
+    for f in dataclasses.fields(cls):
+        typ = hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            mirror = _MIRRORS[typ]
+            fields.append((f.name, mirror, dataclasses.field(default_factory=mirror)))
+        else:
+            typ = tuple[int, ...] if typ == tuple[int, ...] else typ
+            fields.append((f.name, typ, dataclasses.field(default=f.default)))
+    return dataclasses.make_dataclass(name or f"{cls.__name__}Schema", fields)
+
+
+_MIRRORS: dict[type, type] = {}
+for _cls in (EnvConfig, LowLevelConfig, PPOConfig, PGPEConfig, AnnealConfig, BudgetConfig):
+    _MIRRORS[_cls] = _mirror(_cls)
+TrainSchema = _mirror(TrainConfig, "TrainSchema")
+
+
+def register_schemas() -> None:
+    ConfigStore.instance().store(name="train_schema", node=TrainSchema)
+
+
+def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
+    """DictConfig (or a plain dict, e.g. a checkpoint's) -> validated frozen TrainConfig."""
+    data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    data = {k: v for k, v in data.items() if k != "hydra"}
+    kwargs = {}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        cls = typing.get_type_hints(TrainConfig)[f.name]
+        kwargs[f.name] = cls(**value) if dataclasses.is_dataclass(cls) else value
+    unknown = set(data) - {f.name for f in dataclasses.fields(TrainConfig)}
+    if unknown:
+        raise ValueError(f"unknown config keys {sorted(unknown)}")
+    return TrainConfig(**kwargs)
+
+
+def to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """Plain, JSON/YAML-ready dict of a TrainConfig (tuples as lists)."""
+    return OmegaConf.to_container(OmegaConf.create(dataclasses.asdict(cfg)))

@@ -1,0 +1,203 @@
+"""The bi-level step (Algorithm 1) and the batched, auto-resetting high-level env that PPO trains against.
+
+One high-level step holds the action a_k for `controller.substeps` simulator steps (G = 16; 1 for
+torque_500hz), one `lax.scan`, in which the low-level controller maps (a_k, the current reading) to a torque
+at 500 Hz. The high-level reward is the sum of the simulator-step rewards inside it [ours]. A simulator step
+after the episode's end (the 63rd high-level step covers only 8 of its 16) leaves the state as it is and adds
+no reward, so an episode is exactly `episode_sim_steps` simulator steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State
+from flax import struct
+
+from evoctl.controllers import JointReading, LowLevelController
+from evoctl.envs.core import EvoEnv
+
+
+def select(mask: jax.Array, on_true: Any, on_false: Any) -> Any:
+    """Per-env `where` over whole pytrees. mask: [N] (or [] for one env); leaves [N, ...]."""
+
+    def pick(a, b):
+        m = jnp.reshape(mask, mask.shape + (1,) * (a.ndim - mask.ndim))
+        return jnp.where(m, a, b)
+
+    return jax.tree.map(pick, on_true, on_false)
+
+
+@dataclasses.dataclass(frozen=True)
+class BiLevelEnv:
+    """One env plus one low-level controller; all methods act on a single env (callers vmap)."""
+
+    env: EvoEnv
+    controller: LowLevelController
+
+    @property
+    def substeps(self) -> int:
+        return self.controller.substeps
+
+    @property
+    def hl_steps_per_episode(self) -> int:
+        return math.ceil(self.env.episode_sim_steps / self.substeps)
+
+    @property
+    def obs_size(self) -> int:
+        return self.env.observation_size
+
+    @property
+    def hl_action_size(self) -> int:
+        return self.controller.hl_action_size
+
+    def reading(self, sim: State) -> JointReading:
+        joints = self.env.joints
+        q = sim.pipeline_state.q[joints.qpos_adr]
+        qd = sim.pipeline_state.qd[joints.qvel_adr]
+        return JointReading(obs=sim.obs, q=q, qd=qd)
+
+    def hl_step(
+        self, sim: State, hl_action: jax.Array, ll_params: Any, alpha: jax.Array
+    ) -> tuple[State, jax.Array]:
+        """Algorithm 1. sim: one env's state; hl_action: [hl_action_size]. Returns (state, summed reward)."""
+        ctrl_state = self.controller.begin(hl_action, self.reading(sim))
+
+        def sim_step(carry, _):
+            sim, ctrl_state, reward, alive = carry
+            torque, ctrl_state = self.controller.apply(
+                ll_params, ctrl_state, hl_action, self.reading(sim), alpha
+            )
+            stepped = self.env.step(sim, torque)
+            sim = select(alive > 0, stepped, sim)
+            reward = reward + alive * stepped.reward
+            alive = alive * (1.0 - stepped.done)
+            return (sim, ctrl_state, reward, alive), None
+
+        alive = 1.0 - sim.done
+        (sim, _, reward, _), _ = jax.lax.scan(
+            sim_step, (sim, ctrl_state, jnp.zeros(()), alive), length=self.substeps
+        )
+        return sim, reward
+
+
+@struct.dataclass
+class VecState:
+    """The batched high-level env's state; `obs`, `reward`, `done`, `info` are what PPO reads.
+
+    info: truncation [N], final_obs [N, obs] (before the auto-reset), episode_return [N] and
+    episode_violations [N] (valid where done), nan [N] (1 where the physics went NaN and the env was reset).
+    """
+
+    sim: State
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    info: dict
+    episode_return: jax.Array  # [N] running return of the current episodes
+    keys: jax.Array  # [N, 2] per-env keys for the auto-resets
+    ll_params: Any  # the low-level parameters, shared by all envs
+    alpha: jax.Array  # [] the PD share of the low-level torque
+    nan_resets: jax.Array  # [] running count of envs reset because of NaN
+
+
+def _is_nan_state(sim: State, reward: jax.Array) -> jax.Array:
+    pipeline = sim.pipeline_state
+    bad = jnp.isnan(sim.obs).any(-1) | jnp.isnan(reward)
+    return bad | jnp.isnan(pipeline.q).any(-1) | jnp.isnan(pipeline.qd).any(-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class VecBiLevelEnv:
+    """`num_envs` bi-level envs in lock step with auto-reset (fresh random start per episode)."""
+
+    bilevel: BiLevelEnv
+    num_envs: int
+
+    def reset(self, key: jax.Array, ll_params: Any = None, alpha: float = 1.0) -> VecState:
+        key, key_reset = jax.random.split(key)
+        keys = jax.random.split(key_reset, self.num_envs)
+        sim = jax.vmap(self.bilevel.env.reset)(keys)
+        zeros = jnp.zeros(self.num_envs)
+        info = {
+            "truncation": zeros,
+            "final_obs": sim.obs,
+            "episode_return": zeros,
+            "episode_violations": zeros,
+            "nan": zeros,
+        }
+        return VecState(
+            sim=sim,
+            obs=sim.obs,
+            reward=zeros,
+            done=zeros,
+            info=info,
+            episode_return=zeros,
+            keys=jax.random.split(key, self.num_envs),
+            ll_params=ll_params if ll_params is not None else {},
+            alpha=jnp.asarray(alpha, jnp.float32),
+            nan_resets=jnp.zeros(()),
+        )
+
+    def step(self, state: VecState, hl_action: jax.Array) -> VecState:
+        """hl_action: [num_envs, hl_action_size] in [-1, 1]."""
+        sim, reward = jax.vmap(self.bilevel.hl_step, in_axes=(0, 0, None, None))(
+            state.sim, hl_action, state.ll_params, state.alpha
+        )
+        nan = _is_nan_state(sim, reward)
+        # A NaN env ends its episode as a termination with zero reward, so it cannot poison the batch.
+        reward = jnp.where(nan, 0.0, reward)
+        done = jnp.maximum(sim.done, nan.astype(jnp.float32))
+        truncation = jnp.where(nan, 0.0, sim.info["truncation"])
+        final_obs = jnp.where(nan[:, None], 0.0, sim.obs)
+        episode_return = state.episode_return + reward
+        violations = sim.metrics.get("violations", jnp.zeros(self.num_envs))
+
+        keys, keys_reset = jnp.moveaxis(jax.vmap(jax.random.split)(state.keys), 1, 0)
+        fresh = jax.vmap(self.bilevel.env.reset)(keys_reset)
+        sim = select(done > 0, fresh, sim)
+        info = {
+            "truncation": truncation,
+            "final_obs": final_obs,
+            "episode_return": episode_return,
+            "episode_violations": violations,
+            "nan": nan.astype(jnp.float32),
+        }
+        return state.replace(
+            sim=sim,
+            obs=sim.obs,
+            reward=reward,
+            done=done,
+            info=info,
+            episode_return=jnp.where(done > 0, 0.0, episode_return),
+            keys=keys,
+            nan_resets=state.nan_resets + nan.sum(),
+        )
+
+
+def rollout_returns(
+    bilevel: BiLevelEnv, hl_policy, ll_params: Any, alpha: jax.Array, keys: jax.Array
+) -> dict[str, jax.Array]:
+    """Whole episodes without auto-reset, for PGPE fitness and evaluation.
+
+    hl_policy(obs [obs]) -> hl_action [hl_action_size] (deterministic); keys: [E, 2], one episode each.
+    Returns {"return": [E], "violations": [E], "length": [E] simulator steps}.
+    """
+
+    def episode(key):
+        sim = bilevel.env.reset(key)
+
+        def hl_step(carry, _):
+            sim, total = carry
+            sim, reward = bilevel.hl_step(sim, hl_policy(sim.obs), ll_params, alpha)
+            return (sim, total + reward), None
+
+        (sim, total), _ = jax.lax.scan(hl_step, (sim, jnp.zeros(())), length=bilevel.hl_steps_per_episode)
+        violations = sim.metrics.get("violations", jnp.zeros(()))
+        return {"return": total, "violations": violations, "length": sim.info["steps"]}
+
+    return jax.vmap(episode)(keys)

@@ -1,0 +1,310 @@
+"""The host loop of `evoctl train` (Algorithm 2, SPEC §5).
+
+Each of the K sections: PPO for 1/K of the budget with the low level fixed (at alpha(k/K)), then, for the
+EvoControl controllers, PGPE generations with the high level frozen at its mean action (optimizing the MLP at
+alpha((k+1)/K), the mixture it runs in next), then the alpha update; a checkpoint after every section. Each
+phase is one jitted scan; the host only logs, checkpoints and evaluates between them. Baselines (pd*, torque*)
+run the same sections without the PGPE phase.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import importlib.metadata
+import logging
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from omegaconf import OmegaConf
+
+from evoctl import checkpoint
+from evoctl.algos import pgpe
+from evoctl.algos.ppo import PPO, PPOState
+from evoctl.config import TrainConfig, to_dict, to_train_config
+from evoctl.controllers import make_controller
+from evoctl.envs import make_env
+from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
+from evoctl.progress import ProgressReporter
+
+log = logging.getLogger("evoctl.train")
+
+METRIC_COLUMNS = (
+    "phase", "section", "iteration", "ppo_steps", "sim_steps", "alpha", "train/return", "train/episodes",
+    "train/reward", "train/ppo/policy_loss", "train/ppo/value_loss", "train/ppo/entropy", "train/ppo/approx_kl",
+    "train/ppo/clip_frac", "train/nan_resets", "train/pgpe/mean_fitness", "train/pgpe/max_fitness",
+    "train/pgpe/center_norm", "train/pgpe/mean_stdev", "steps_per_s", "wall_s",
+)  # fmt: skip
+VERSIONED_PACKAGES = ("evoctl", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint",
+                      "evojax", "hydra-core", "omegaconf", "numpy")  # fmt: skip
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a checkpoint holds besides the JSON meta. pgpe is {} for the baselines."""
+
+    ppo: PPOState
+    pgpe: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The static structure of a run: env, controller, PPO; built from the config, never mutated."""
+
+    cfg: TrainConfig
+
+    @functools.cached_property
+    def bilevel(self) -> BiLevelEnv:
+        env = make_env(self.cfg.env.name, **self.cfg.env.overrides)
+        return BiLevelEnv(env, make_controller(self.cfg.lowlevel.name, env))
+
+    @functools.cached_property
+    def vec_env(self) -> VecBiLevelEnv:
+        return VecBiLevelEnv(self.bilevel, self.cfg.ppo.num_envs)
+
+    @functools.cached_property
+    def ppo(self) -> PPO:
+        total_updates = self.updates_per_section * self.cfg.budget.sections
+        return PPO(self.cfg.ppo, self.vec_env.reset, self.vec_env.step, self.bilevel.obs_size,
+                   self.bilevel.hl_action_size, total_updates=total_updates)  # fmt: skip
+
+    @property
+    def trainable(self) -> bool:
+        return self.bilevel.controller.trainable
+
+    @property
+    def updates_per_section(self) -> int:
+        return self.cfg.ppo_updates_per_section(self.bilevel.substeps)
+
+    @property
+    def chunk_sizes(self) -> list[int]:
+        """The section's PPO updates split into at most `ppo_chunks` near-equal jitted chunks."""
+        n, chunks = self.updates_per_section, min(self.cfg.budget.ppo_chunks, self.updates_per_section)
+        return [n // chunks + (1 if i < n % chunks else 0) for i in range(chunks)]
+
+    def alpha(self, progress: float) -> float:
+        """The PD share; the baselines have no MLP and ignore it, and are run at 1."""
+        return self.cfg.anneal.alpha(progress) if self.trainable else 1.0
+
+    def init(self, key: jax.Array) -> TrainState:
+        key_ppo, key_ll, key_pgpe = jax.random.split(key, 3)
+        ppo_state = self.ppo.init(key_ppo)
+        ll_params = self.bilevel.controller.init(key_ll)
+        env_state = ppo_state.env_state.replace(ll_params=ll_params, alpha=jnp.float32(self.alpha(0.0)))
+        ppo_state = ppo_state.replace(env_state=env_state)
+        pgpe_state = {}
+        if self.trainable:
+            center, _ = pgpe.flatten_params(ll_params)
+            pgpe_state = pgpe.init(self.cfg.pgpe, center, key_pgpe)
+        return TrainState(ppo=ppo_state, pgpe=pgpe_state)
+
+    def hl_policy(self, ppo_state: PPOState):
+        """The frozen high level at its mean action, for one env: obs [obs] -> action [hl_action]."""
+        return functools.partial(self.ppo.policy_action, ppo_state.params, ppo_state.normalizer)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def pgpe_phase(self, pgpe_state: Any, ppo_state: PPOState, alpha: jax.Array) -> tuple[Any, dict]:
+        """The section's PGPE generations in one scan; fitness = mean return over `rollouts` episodes of the
+        whole bi-level system, the same episode seeds for every individual of a generation [ours]."""
+        cfg = self.cfg.pgpe
+        _, unravel = pgpe.flatten_params(ppo_state.env_state.ll_params)
+        policy = self.hl_policy(ppo_state)
+
+        def fitness_fn(population, key):
+            keys = jax.random.split(key, cfg.rollouts)
+            params = pgpe.unflatten_population(unravel, population)
+            evaluate = lambda p: rollout_returns(self.bilevel, policy, p, alpha, keys)["return"].mean()
+            return jax.vmap(evaluate)(params)
+
+        body = lambda state, _: pgpe.generation_step(cfg, fitness_fn, state)
+        return jax.lax.scan(body, pgpe_state, length=cfg.generations)
+
+    @functools.partial(jax.jit, static_argnums=(0, 5))
+    def evaluate(self, ppo_state: PPOState, ll_params: Any, alpha: jax.Array, key: jax.Array, episodes: int):
+        keys = jax.random.split(key, episodes)
+        return rollout_returns(self.bilevel, self.hl_policy(ppo_state), ll_params, alpha, keys)
+
+    def pgpe_sim_steps_per_section(self) -> int:
+        c = self.cfg
+        return c.pgpe.pop_size * c.pgpe.rollouts * c.env.episode_sim_steps * c.pgpe.generations
+
+
+def record_environment(run_dir: Path) -> None:
+    """versions.json: package versions, git commit, devices."""
+    versions = {}
+    for name in VERSIONED_PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    try:
+        source = Path(__file__).resolve().parent
+        commit = subprocess.run(["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10).stdout.strip() or None  # fmt: skip
+        dirty = bool(subprocess.run(["git", "-C", str(source), "status", "--porcelain"], capture_output=True,
+                                    text=True, timeout=10).stdout.strip())  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = None, None
+    info = {
+        "packages": versions,
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "devices": [str(d) for d in jax.devices()],
+    }
+    checkpoint.write_json(run_dir / "versions.json", info)
+
+
+class MetricsLog:
+    """metrics.csv (one row per PPO update and per PGPE generation) and TensorBoard."""
+
+    def __init__(self, run_dir: Path, keep_sections_below: int):
+        self.path = run_dir / "metrics.csv"
+        rows = []
+        if self.path.exists():  # a resumed run: drop rows of sections that will be redone
+            with self.path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["section"]) < keep_sections_below]
+        with self.path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, METRIC_COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+        from tensorboardX import SummaryWriter
+
+        self.tb = SummaryWriter(str(run_dir / "tb"))
+
+    def write(self, rows: list[dict]) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, METRIC_COLUMNS, extrasaction="ignore").writerows(rows)
+        for row in rows:
+            for key, value in row.items():
+                if "/" in key and value is not None and np.isfinite(value):
+                    self.tb.add_scalar(key, value, row["sim_steps"])
+        self.tb.flush()
+
+    def close(self) -> None:
+        self.tb.close()
+
+
+def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dict]:
+    metrics = jax.tree.map(np.asarray, metrics)
+    n = len(next(iter(metrics.values())))
+    return [{**base, **{k: float(v[i]) for k, v in metrics.items()}, **{k: v[i] for k, v in per_row.items()}}
+            for i in range(n)]  # fmt: skip
+
+
+def _run_dir() -> Path:
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(HydraConfig.get().runtime.output_dir)
+
+
+def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
+    """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary."""
+    run_dir = Path(run_dir) if run_dir is not None else _run_dir()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    start = 0
+    if cfg.resume:
+        saved = to_train_config(OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE)))
+        cfg = dataclasses.replace(saved, resume=cfg.resume)
+        start = checkpoint.latest_step(run_dir) or 0
+    else:
+        OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
+    record_environment(run_dir)
+
+    trainer = Trainer(cfg)
+    sections = cfg.budget.sections
+    state = trainer.init(jax.random.PRNGKey(cfg.seed))
+    counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
+    if start:
+        state, meta = checkpoint.restore(run_dir, start, state)
+        counters = meta["counters"]
+        log.info("resuming %s from section %d/%d", run_dir, start, sections)
+
+    ckpt = checkpoint.RunCheckpointer(run_dir)
+    metrics_log = MetricsLog(run_dir, keep_sections_below=start)
+    substeps = trainer.bilevel.substeps
+    ppo_batch = cfg.ppo.batch_size
+    total_sim = sections * (trainer.updates_per_section * ppo_batch * substeps
+                            + trainer.trainable * trainer.pgpe_sim_steps_per_section())  # fmt: skip
+    progress = ProgressReporter(
+        total_sim, done=counters["sim_steps"], title=f"{cfg.env.name}/{cfg.lowlevel.name}"
+    )
+    t_run = time.perf_counter() - counters["wall_s"]
+    log.info("%s: %d sections x %d PPO updates of %d steps (substeps %d)%s", run_dir.name, sections,
+             trainer.updates_per_section, ppo_batch, substeps,
+             f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens" if trainer.trainable else "")  # fmt: skip
+    with progress:
+        for section in range(start, sections):
+            alpha_ppo = trainer.alpha(section / sections)
+            env_state = state.ppo.env_state.replace(alpha=jnp.float32(alpha_ppo))
+            ppo_state = state.ppo.replace(env_state=env_state)
+            for chunk in trainer.chunk_sizes:
+                t0 = time.perf_counter()
+                nan_before = float(ppo_state.env_state.nan_resets)
+                ppo_state, metrics = trainer.ppo.train_chunk(ppo_state, chunk)
+                jax.block_until_ready(ppo_state)
+                dt = time.perf_counter() - t0
+                sim = chunk * ppo_batch * substeps
+                ppo_steps = counters["ppo_steps"] + ppo_batch * (np.arange(chunk) + 1)
+                sim_steps = counters["sim_steps"] + ppo_batch * substeps * (np.arange(chunk) + 1)
+                counters["ppo_steps"] += chunk * ppo_batch
+                counters["ppo_sim_steps"] += sim
+                counters["sim_steps"] += sim
+                nan_resets = float(ppo_state.env_state.nan_resets) - nan_before
+                base = {"phase": "ppo", "section": section, "alpha": alpha_ppo, "steps_per_s": sim / dt,
+                        "train/nan_resets": nan_resets, "wall_s": time.perf_counter() - t_run}  # fmt: skip
+                rows = _rows(metrics, base, {"ppo_steps": ppo_steps, "sim_steps": sim_steps,
+                                             "iteration": int(ppo_state.update_step) - chunk + np.arange(chunk)})  # fmt: skip
+                metrics_log.write(rows)
+                progress.update(counters["sim_steps"], "ppo", section, rows[-1]["train/return"], sim / dt)
+            pgpe_state = state.pgpe
+            if trainer.trainable:
+                alpha_pgpe = trainer.alpha((section + 1) / sections)
+                t0 = time.perf_counter()
+                pgpe_state, metrics = trainer.pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
+                jax.block_until_ready(pgpe_state)
+                dt = time.perf_counter() - t0
+                sim = trainer.pgpe_sim_steps_per_section()
+                per_gen = sim // cfg.pgpe.generations
+                gens = np.arange(cfg.pgpe.generations)
+                sim_steps = counters["sim_steps"] + per_gen * (gens + 1)
+                counters["pgpe_sim_steps"] += sim
+                counters["sim_steps"] += sim
+                base = {"phase": "pgpe", "section": section, "alpha": alpha_pgpe, "steps_per_s": sim / dt,
+                        "ppo_steps": counters["ppo_steps"], "wall_s": time.perf_counter() - t_run}  # fmt: skip
+                rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
+                metrics_log.write(rows)
+                progress.update(
+                    counters["sim_steps"], "pgpe", section, rows[-1]["train/pgpe/mean_fitness"], sim / dt
+                )
+                ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
+                ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
+            state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
+            counters["wall_s"] = time.perf_counter() - t_run
+            meta = {"section": section + 1, "sections": sections, "counters": counters, "config": to_dict(cfg),
+                    "alpha_next": trainer.alpha((section + 1) / sections)}  # fmt: skip
+            ckpt.save(section + 1, state, meta)
+            log.info("section %d/%d done: %d sim steps, %.0f s", section + 1, sections, counters["sim_steps"],
+                     counters["wall_s"])  # fmt: skip
+    ckpt.close()
+    metrics_log.close()
+
+    final_alpha = jnp.float32(trainer.alpha(1.0))
+    result = trainer.evaluate(state.ppo, state.ppo.env_state.ll_params, final_alpha,
+                              jax.random.PRNGKey(cfg.seed + 10_000), cfg.budget.eval_episodes)  # fmt: skip
+    summary = {
+        "env": cfg.env.name, "lowlevel": cfg.lowlevel.name, "seed": cfg.seed, "final_alpha": float(final_alpha),
+        "eval/return": float(np.mean(result["return"])), "eval/return_std": float(np.std(result["return"])),
+        "eval/violations": float(np.mean(result["violations"])), "eval/episodes": cfg.budget.eval_episodes,
+        **counters,
+    }  # fmt: skip
+    checkpoint.write_json(run_dir / "summary.json", summary)
+    log.info("done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s", summary["eval/return"],
+             summary["eval/return_std"], cfg.budget.eval_episodes, float(final_alpha), run_dir)  # fmt: skip
+    return summary
