@@ -20,4 +20,5 @@ hydra:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env.name}-${lowlevel.name}-seed${seed}
   job:
+    name: train
     chdir: false

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 CONFIG_FILE = "config.yaml"
@@ -49,6 +50,19 @@ def latest_step(run_dir: Path) -> int | None:
     return steps[-1] if steps else None
 
 
+def _to_saveable(state: Any) -> dict[str, Any]:
+    """Orbax cannot save zero-size arrays (MJX has some, e.g. `act` of motor-only models): store the non-empty
+    leaves by position; the restore template supplies the empty ones and the tree structure."""
+    leaves = jax.tree.leaves(state)
+    return {f"leaf_{i:05d}": leaf for i, leaf in enumerate(leaves) if leaf.size > 0}
+
+
+def _from_saved(saved: dict[str, Any], template: Any) -> Any:
+    leaves, treedef = jax.tree.flatten(template)
+    restored = [saved.get(f"leaf_{i:05d}", leaf) for i, leaf in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, restored)
+
+
 class RunCheckpointer:
     """Saves and restores (state, meta) pairs under `<run_dir>/checkpoints/<step>`."""
 
@@ -56,7 +70,8 @@ class RunCheckpointer:
         self._manager = _manager(run_dir)
 
     def save(self, step: int, state: Any, meta: dict) -> None:
-        args = ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta))
+        saveable = _to_saveable(state)
+        args = ocp.args.Composite(state=ocp.args.StandardSave(saveable), meta=ocp.args.JsonSave(meta))
         self._manager.save(step, args=args, force=True)
         self._manager.wait_until_finished()
 
@@ -72,10 +87,18 @@ def restore(run_dir: Path, step: int, template: Any | None = None) -> tuple[Any,
         if template is None:
             restored = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
             return None, dict(restored["meta"])
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(template))
         args = ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore())
         restored = manager.restore(step, args=args)
-        return restored["state"], dict(restored["meta"])
+        return _from_saved(restored["state"], template), dict(restored["meta"])
+
+
+def restore_leaves(run_dir: Path, step: int) -> dict[str, Any]:
+    """The raw saved leaves of `step` (`leaf_00000`...: numpy arrays), without a template: for comparing
+    checkpoints and for tools that only read them."""
+    with _manager(run_dir, read_only=True) as manager:
+        restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+        return {k: np.asarray(v) for k, v in restored["state"].items()}
 
 
 def write_json(path: Path, data: dict) -> None:

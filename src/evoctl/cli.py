@@ -1,7 +1,7 @@
 """The `evoctl` command: `train` (a Hydra app), `eval`, `envs`.
 
-Hydra owns `train`'s command line (overrides, `-m` multirun, `--cfg job`...). This module is the only place that
-sees a DictConfig: it turns it into the frozen `TrainConfig` before any JAX work.
+Hydra owns `train`'s command line (overrides, `-m` multirun, `--cfg job`...). This module is the only
+place that sees a DictConfig: it turns it into the frozen `TrainConfig` before any JAX work.
 """
 
 from __future__ import annotations

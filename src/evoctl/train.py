@@ -14,6 +14,8 @@ import dataclasses
 import functools
 import importlib.metadata
 import logging
+import os
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -37,13 +39,43 @@ from evoctl.progress import ProgressReporter
 log = logging.getLogger("evoctl.train")
 
 METRIC_COLUMNS = (
-    "phase", "section", "iteration", "ppo_steps", "sim_steps", "alpha", "train/return", "train/episodes",
-    "train/reward", "train/ppo/policy_loss", "train/ppo/value_loss", "train/ppo/entropy", "train/ppo/approx_kl",
-    "train/ppo/clip_frac", "train/nan_resets", "train/pgpe/mean_fitness", "train/pgpe/max_fitness",
-    "train/pgpe/center_norm", "train/pgpe/mean_stdev", "steps_per_s", "wall_s",
-)  # fmt: skip
-VERSIONED_PACKAGES = ("evoctl", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint",
-                      "evojax", "hydra-core", "omegaconf", "numpy")  # fmt: skip
+    "phase",
+    "section",
+    "iteration",
+    "ppo_steps",
+    "sim_steps",
+    "alpha",
+    "train/return",
+    "train/episodes",
+    "train/reward",
+    "train/ppo/policy_loss",
+    "train/ppo/value_loss",
+    "train/ppo/entropy",
+    "train/ppo/approx_kl",
+    "train/ppo/clip_frac",
+    "train/nan_resets",
+    "train/pgpe/mean_fitness",
+    "train/pgpe/max_fitness",
+    "train/pgpe/center_norm",
+    "train/pgpe/mean_stdev",
+    "steps_per_s",
+    "wall_s",
+)
+VERSIONED_PACKAGES = (
+    "evoctl",
+    "jax",
+    "jaxlib",
+    "brax",
+    "mujoco",
+    "mujoco-mjx",
+    "flax",
+    "optax",
+    "orbax-checkpoint",
+    "evojax",
+    "hydra-core",
+    "omegaconf",
+    "numpy",
+)
 
 
 @struct.dataclass
@@ -72,8 +104,14 @@ class Trainer:
     @functools.cached_property
     def ppo(self) -> PPO:
         total_updates = self.updates_per_section * self.cfg.budget.sections
-        return PPO(self.cfg.ppo, self.vec_env.reset, self.vec_env.step, self.bilevel.obs_size,
-                   self.bilevel.hl_action_size, total_updates=total_updates)  # fmt: skip
+        return PPO(
+            self.cfg.ppo,
+            self.vec_env.reset,
+            self.vec_env.step,
+            self.bilevel.obs_size,
+            self.bilevel.hl_action_size,
+            total_updates=total_updates,
+        )
 
     @property
     def trainable(self) -> bool:
@@ -146,10 +184,20 @@ def record_environment(run_dir: Path) -> None:
             versions[name] = None
     try:
         source = Path(__file__).resolve().parent
-        commit = subprocess.run(["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                timeout=10).stdout.strip() or None  # fmt: skip
-        dirty = bool(subprocess.run(["git", "-C", str(source), "status", "--porcelain"], capture_output=True,
-                                    text=True, timeout=10).stdout.strip())  # fmt: skip
+        commit = (
+            subprocess.run(
+                ["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+            ).stdout.strip()
+            or None
+        )
+        dirty = bool(
+            subprocess.run(
+                ["git", "-C", str(source), "status", "--porcelain"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+            ).stdout.strip()
+        )
     except (OSError, subprocess.SubprocessError):
         commit, dirty = None, None
     info = {
@@ -193,9 +241,22 @@ class MetricsLog:
 
 def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dict]:
     metrics = jax.tree.map(np.asarray, metrics)
+    if "train/return" in metrics:  # no episode ended in that update: no return to report
+        metrics["train/return"] = np.where(metrics["train/episodes"] > 0, metrics["train/return"], np.nan)
     n = len(next(iter(metrics.values())))
-    return [{**base, **{k: float(v[i]) for k, v in metrics.items()}, **{k: v[i] for k, v in per_row.items()}}
-            for i in range(n)]  # fmt: skip
+    return [
+        {**base, **{k: float(v[i]) for k, v in metrics.items()}, **{k: v[i] for k, v in per_row.items()}}
+        for i in range(n)
+    ]
+
+
+FAULT_ENV = "EVOCTL_FAULT_KILL_AFTER_SECTION"
+
+
+def _fault_injection(completed_sections: int) -> None:
+    """For the resume tests: SIGKILL this process right after the given section's checkpoint."""
+    if os.environ.get(FAULT_ENV) == str(completed_sections):
+        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def _run_dir() -> Path:
@@ -206,6 +267,7 @@ def _run_dir() -> Path:
 
 def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary."""
+    logging.getLogger("absl").setLevel(logging.WARNING)  # Orbax logs every file it writes at INFO
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
     run_dir.mkdir(parents=True, exist_ok=True)
     start = 0
@@ -230,15 +292,25 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     metrics_log = MetricsLog(run_dir, keep_sections_below=start)
     substeps = trainer.bilevel.substeps
     ppo_batch = cfg.ppo.batch_size
-    total_sim = sections * (trainer.updates_per_section * ppo_batch * substeps
-                            + trainer.trainable * trainer.pgpe_sim_steps_per_section())  # fmt: skip
+    total_sim = sections * (
+        trainer.updates_per_section * ppo_batch * substeps
+        + trainer.trainable * trainer.pgpe_sim_steps_per_section()
+    )
     progress = ProgressReporter(
         total_sim, done=counters["sim_steps"], title=f"{cfg.env.name}/{cfg.lowlevel.name}"
     )
     t_run = time.perf_counter() - counters["wall_s"]
-    log.info("%s: %d sections x %d PPO updates of %d steps (substeps %d)%s", run_dir.name, sections,
-             trainer.updates_per_section, ppo_batch, substeps,
-             f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens" if trainer.trainable else "")  # fmt: skip
+    log.info(
+        "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s",
+        run_dir.name,
+        sections,
+        trainer.updates_per_section,
+        ppo_batch,
+        substeps,
+        f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens"
+        if trainer.trainable
+        else "",
+    )
     with progress:
         for section in range(start, sections):
             alpha_ppo = trainer.alpha(section / sections)
@@ -257,10 +329,23 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 counters["ppo_sim_steps"] += sim
                 counters["sim_steps"] += sim
                 nan_resets = float(ppo_state.env_state.nan_resets) - nan_before
-                base = {"phase": "ppo", "section": section, "alpha": alpha_ppo, "steps_per_s": sim / dt,
-                        "train/nan_resets": nan_resets, "wall_s": time.perf_counter() - t_run}  # fmt: skip
-                rows = _rows(metrics, base, {"ppo_steps": ppo_steps, "sim_steps": sim_steps,
-                                             "iteration": int(ppo_state.update_step) - chunk + np.arange(chunk)})  # fmt: skip
+                base = {
+                    "phase": "ppo",
+                    "section": section,
+                    "alpha": alpha_ppo,
+                    "steps_per_s": sim / dt,
+                    "train/nan_resets": nan_resets,
+                    "wall_s": time.perf_counter() - t_run,
+                }
+                rows = _rows(
+                    metrics,
+                    base,
+                    {
+                        "ppo_steps": ppo_steps,
+                        "sim_steps": sim_steps,
+                        "iteration": int(ppo_state.update_step) - chunk + np.arange(chunk),
+                    },
+                )
                 metrics_log.write(rows)
                 progress.update(counters["sim_steps"], "ppo", section, rows[-1]["train/return"], sim / dt)
             pgpe_state = state.pgpe
@@ -276,8 +361,14 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 sim_steps = counters["sim_steps"] + per_gen * (gens + 1)
                 counters["pgpe_sim_steps"] += sim
                 counters["sim_steps"] += sim
-                base = {"phase": "pgpe", "section": section, "alpha": alpha_pgpe, "steps_per_s": sim / dt,
-                        "ppo_steps": counters["ppo_steps"], "wall_s": time.perf_counter() - t_run}  # fmt: skip
+                base = {
+                    "phase": "pgpe",
+                    "section": section,
+                    "alpha": alpha_pgpe,
+                    "steps_per_s": sim / dt,
+                    "ppo_steps": counters["ppo_steps"],
+                    "wall_s": time.perf_counter() - t_run,
+                }
                 rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
                 metrics_log.write(rows)
                 progress.update(
@@ -287,24 +378,51 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
             counters["wall_s"] = time.perf_counter() - t_run
-            meta = {"section": section + 1, "sections": sections, "counters": counters, "config": to_dict(cfg),
-                    "alpha_next": trainer.alpha((section + 1) / sections)}  # fmt: skip
+            meta = {
+                "section": section + 1,
+                "sections": sections,
+                "counters": counters,
+                "config": to_dict(cfg),
+                "alpha_next": trainer.alpha((section + 1) / sections),
+            }
             ckpt.save(section + 1, state, meta)
-            log.info("section %d/%d done: %d sim steps, %.0f s", section + 1, sections, counters["sim_steps"],
-                     counters["wall_s"])  # fmt: skip
+            _fault_injection(section + 1)
+            log.info(
+                "section %d/%d done: %d sim steps, %.0f s",
+                section + 1,
+                sections,
+                counters["sim_steps"],
+                counters["wall_s"],
+            )
     ckpt.close()
     metrics_log.close()
 
     final_alpha = jnp.float32(trainer.alpha(1.0))
-    result = trainer.evaluate(state.ppo, state.ppo.env_state.ll_params, final_alpha,
-                              jax.random.PRNGKey(cfg.seed + 10_000), cfg.budget.eval_episodes)  # fmt: skip
+    result = trainer.evaluate(
+        state.ppo,
+        state.ppo.env_state.ll_params,
+        final_alpha,
+        jax.random.PRNGKey(cfg.seed + 10_000),
+        cfg.budget.eval_episodes,
+    )
     summary = {
-        "env": cfg.env.name, "lowlevel": cfg.lowlevel.name, "seed": cfg.seed, "final_alpha": float(final_alpha),
-        "eval/return": float(np.mean(result["return"])), "eval/return_std": float(np.std(result["return"])),
-        "eval/violations": float(np.mean(result["violations"])), "eval/episodes": cfg.budget.eval_episodes,
+        "env": cfg.env.name,
+        "lowlevel": cfg.lowlevel.name,
+        "seed": cfg.seed,
+        "final_alpha": float(final_alpha),
+        "eval/return": float(np.mean(result["return"])),
+        "eval/return_std": float(np.std(result["return"])),
+        "eval/violations": float(np.mean(result["violations"])),
+        "eval/episodes": cfg.budget.eval_episodes,
         **counters,
-    }  # fmt: skip
+    }
     checkpoint.write_json(run_dir / "summary.json", summary)
-    log.info("done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s", summary["eval/return"],
-             summary["eval/return_std"], cfg.budget.eval_episodes, float(final_alpha), run_dir)  # fmt: skip
+    log.info(
+        "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
+        summary["eval/return"],
+        summary["eval/return_std"],
+        cfg.budget.eval_episodes,
+        float(final_alpha),
+        run_dir,
+    )
     return summary

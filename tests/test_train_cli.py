@@ -1,0 +1,120 @@
+"""`evoctl train` end to end through real processes: smoke runs, multirun, bad input, SIGKILL and resume."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evoctl import checkpoint
+
+SMOKE = ["budget=smoke", "env=reacher1d"]
+
+
+def evoctl(*args, cwd, env_extra=None, timeout=600):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
+    return subprocess.run(
+        [sys.executable, "-m", "evoctl", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def assert_same_checkpoint(run_a: Path, run_b: Path, step: int):
+    leaves_a, leaves_b = checkpoint.restore_leaves(run_a, step), checkpoint.restore_leaves(run_b, step)
+    assert leaves_a.keys() == leaves_b.keys()
+    for key in leaves_a:
+        np.testing.assert_array_equal(leaves_a[key], leaves_b[key], err_msg=key)
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["lowlevel=fancy"], "Could not find 'lowlevel/fancy'"),
+        (["ppo.num_envs=abc"], "ppo.num_envs"),
+        (
+            ["ppo.num_minibatches=3"],
+            "ppo.num_envs * ppo.num_steps = 128 is not divisible by ppo.num_minibatches = 3",
+        ),
+        (["pgpe.pop_size=7"], "pop_size"),
+        (["env.obstacle_prob=0.5"], "env 'reacher1d' has no option obstacle_prob"),
+        (["anneal.schedule=sideways"], "anneal.schedule='sideways'; valid: linear"),
+        (["resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
+    ],
+)
+def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message):
+    result = evoctl(
+        "train", *SMOKE, *overrides, f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path, timeout=120
+    )
+    assert result.returncode != 0
+    assert message in result.stderr + result.stdout
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_resume_of_a_directory_that_is_not_a_run(tmp_path):
+    (tmp_path / "empty").mkdir()
+    result = evoctl("train", f"resume={tmp_path / 'empty'}", cwd=tmp_path, timeout=120)
+    assert result.returncode != 0 and "not an evoctl run directory" in result.stderr
+
+
+@pytest.mark.slow
+def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path):
+    args = [*SMOKE, "lowlevel=mlp", "budget.sections=3", "seed=5"]
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    done = evoctl("train", *args, f"hydra.run.dir={full}", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    crashed = evoctl(
+        "train",
+        *args,
+        f"hydra.run.dir={killed}",
+        cwd=tmp_path,
+        env_extra={"EVOCTL_FAULT_KILL_AFTER_SECTION": "1"},
+    )
+    assert crashed.returncode == -9  # SIGKILL
+    assert checkpoint.complete_steps(killed) == [1] and not (killed / "summary.json").exists()
+    # a save killed half-way leaves a temporary directory: it must be ignored
+    shutil.copytree(killed / "checkpoints" / "1", killed / "checkpoints" / "2.orbax-checkpoint-tmp-1234")
+    assert checkpoint.latest_step(killed) == 1
+
+    resumed = evoctl("train", f"resume={killed}", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert checkpoint.complete_steps(killed) == [1, 2, 3]
+    assert_same_checkpoint(full, killed, 3)
+    summary_full = json.loads((full / "summary.json").read_text())
+    summary_resumed = json.loads((killed / "summary.json").read_text())
+    assert summary_full["eval/return"] == summary_resumed["eval/return"]
+    assert summary_full["sim_steps"] == summary_resumed["sim_steps"]
+    rows_full = (full / "metrics.csv").read_text().splitlines()
+    rows_resumed = (killed / "metrics.csv").read_text().splitlines()
+    strip_timing = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # steps_per_s, wall_s differ
+    assert strip_timing(rows_full) == strip_timing(rows_resumed)
+
+
+@pytest.mark.slow
+def test_multirun_of_two_seeds_writes_two_runs_with_checkpoints(tmp_path):
+    sweep = tmp_path / "sweep"
+    result = evoctl(
+        "train", "-m", *SMOKE, "lowlevel=pd", "seed=0,1", f"hydra.sweep.dir={sweep}", cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    runs = sorted(p.name for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert runs == ["reacher1d-pd-seed0", "reacher1d-pd-seed1"]
+    for name in runs:
+        run = sweep / name
+        assert checkpoint.complete_steps(run) == [1, 2]
+        for artefact in ("config.yaml", "metrics.csv", "versions.json", "summary.json", "train.log"):
+            assert (run / artefact).is_file(), artefact
+        assert list((run / "tb").glob("events.out.tfevents.*"))
+        versions = json.loads((run / "versions.json").read_text())
+        assert versions["packages"]["jax"] and "git_commit" in versions
+    seeds = [json.loads((sweep / n / "summary.json").read_text())["eval/return"] for n in runs]
+    assert seeds[0] != seeds[1]
