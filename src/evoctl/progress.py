@@ -1,4 +1,4 @@
-"""Live progress of a run: simulator steps, phase, return, steps/s and ETA (rich), and a log line per chunk."""
+"""Live progress of a run: simulator steps, phase, return, steps/s and ETA (rich), and a log line a chunk."""
 
 from __future__ import annotations
 

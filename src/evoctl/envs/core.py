@@ -1,9 +1,9 @@
 """The 500 Hz environment layer shared by every task (SPEC §2–4).
 
 Every registered env is a Brax `Env` run on the MJX backend at `SIM_DT` = 0.002 s with one physics step per
-env step, wrapped by `EvoEnv`, which fixes the episode at `episode_sim_steps` simulator steps, removes the control
-cost where the task hard-codes it, and exposes what controllers need (actuated joints' addresses, ranges,
-gears and PD gains) so that no controller has per-env code.
+env step, wrapped by `EvoEnv`, which fixes the episode at `episode_sim_steps` simulator steps and exposes
+what controllers need (actuated joints' addresses, ranges, gears and PD gains) so that no controller has
+per-env code. The control cost is removed where each task is built (brax_tasks.py).
 """
 
 from __future__ import annotations

@@ -1,0 +1,185 @@
+"""Throughput of evoctl's phases against the raw MJX physics rate, on the current device (SPEC §7).
+
+    python scripts/bench.py --env ant                       # GPU: PGPE batch 512 x 16 = 8192, PPO batch 1024
+    python scripts/bench.py --smoke                         # CPU, seconds: reacher1d, tiny batches (CI)
+
+For one env, in one process: (a) the raw physics rate (the env's own step under random actions, one jitted
+scan over an episode) at the PGPE and PPO batch sizes; (b) evoctl's PGPE phase (ask, the bi-level rollout of
+every individual with the MLP low level and the frozen high level, tell) and PPO phase (rollouts + updates)
+at the same batches; (c) the ratios (b)/(a); (d) compile times (cold, or warm with the persistent cache of
+--cache-dir); (e) peak device memory. Writes JSON and a Markdown table (--out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+
+def _timed(fn, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    jax.block_until_ready(out)
+    return out, time.perf_counter() - t0
+
+
+def raw_physics(env, batch: int, steps: int, repeats: int) -> dict:
+    """Simulator steps/s of env.step alone: a jitted scan of `steps` random-action steps over `batch` envs."""
+
+    @jax.jit
+    def rollout(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, batch))
+
+        def body(state, key_step):
+            action = jax.random.uniform(key_step, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            return jax.vmap(env.step)(state, action), None
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state.reward
+
+    t0 = time.perf_counter()
+    compiled = rollout.lower(jax.random.PRNGKey(0)).compile()
+    compile_s = time.perf_counter() - t0
+    _timed(compiled, jax.random.PRNGKey(1))
+    times = [_timed(compiled, jax.random.PRNGKey(2 + i))[1] for i in range(repeats)]
+    best = min(times)
+    return {"batch": batch, "steps": steps, "sim_steps_per_s": batch * steps / best, "compile_s": compile_s}
+
+
+def pgpe_phase(trainer, state, repeats: int) -> dict:
+    cfg = trainer.cfg
+    alpha = jnp.float32(0.5)
+    t0 = time.perf_counter()
+    compiled = type(trainer).pgpe_phase.lower(trainer, state.pgpe, state.ppo, alpha).compile()
+    compile_s = time.perf_counter() - t0
+    times = [_timed(compiled, state.pgpe, state.ppo, alpha)[1] for _ in range(repeats + 1)][1:]
+    sim_steps = trainer.pgpe_sim_steps_per_section()
+    return {
+        "batch": cfg.pgpe.pop_size * cfg.pgpe.rollouts,
+        "generations": cfg.pgpe.generations,
+        "sim_steps_per_s": sim_steps / min(times),
+        "compile_s": compile_s,
+    }
+
+
+def ppo_phase(trainer, state, updates: int, repeats: int) -> dict:
+    cfg = trainer.cfg
+    ppo_state = state.ppo
+    (ppo_state, _), first_s = _timed(trainer.ppo.train_chunk, ppo_state, updates)
+    times = []
+    for _ in range(repeats):
+        (ppo_state, _), dt = _timed(trainer.ppo.train_chunk, ppo_state, updates)
+        times.append(dt)
+    sim_steps = updates * cfg.ppo.batch_size * trainer.bilevel.substeps
+    rate = sim_steps / min(times)
+    return {
+        "batch": cfg.ppo.num_envs,
+        "updates": updates,
+        "sim_steps_per_s": rate,
+        "compile_s": max(first_s - sim_steps / rate, 0.0),
+    }
+
+
+def peak_memory_bytes() -> int | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--env", default="ant")
+    parser.add_argument("--lowlevel", default="mlp")
+    parser.add_argument("--pop-size", type=int, default=512)
+    parser.add_argument("--rollouts", type=int, default=16)
+    parser.add_argument("--generations", type=int, default=1)
+    parser.add_argument("--ppo-envs", type=int, default=1024)
+    parser.add_argument("--ppo-updates", type=int, default=12)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument(
+        "--cache-dir", default=None, help="persistent XLA compilation cache (warm-compile runs)"
+    )
+    parser.add_argument("--smoke", action="store_true", help="tiny CPU run: reacher1d, batch 32, 2 updates")
+    parser.add_argument("--out", default="bench", help="output prefix: <out>.json and <out>.md")
+    args = parser.parse_args()
+    if args.smoke:
+        args.env, args.pop_size, args.rollouts, args.ppo_envs, args.ppo_updates = "reacher1d", 8, 4, 32, 2
+        args.repeats = 1
+    if args.cache_dir:
+        jax.config.update("jax_compilation_cache_dir", args.cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+    from evoctl.algos.pgpe import PGPEConfig
+    from evoctl.algos.ppo import PPOConfig
+    from evoctl.config import BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
+    from evoctl.train import Trainer
+
+    cfg = TrainConfig(
+        env=EnvConfig(name=args.env),
+        lowlevel=LowLevelConfig(name=args.lowlevel),
+        ppo=PPOConfig(num_envs=args.ppo_envs, num_minibatches=8 if args.ppo_envs >= 64 else 2),
+        pgpe=PGPEConfig(pop_size=args.pop_size, rollouts=args.rollouts, generations=args.generations),
+        budget=BudgetConfig(name="bench"),
+    )
+    trainer = Trainer(cfg)
+    env = trainer.bilevel.env
+    state = trainer.init(jax.random.PRNGKey(0))
+    episode = env.episode_sim_steps
+    pgpe_batch = args.pop_size * args.rollouts
+    ppo_steps = cfg.ppo.num_steps * trainer.bilevel.substeps
+    result = {
+        "device": str(jax.devices()[0]),
+        "device_kind": jax.devices()[0].device_kind,
+        "jax": jax.__version__,
+        "env": args.env,
+        "lowlevel": args.lowlevel,
+        "config": dataclasses.asdict(cfg),
+        "raw_pgpe_batch": raw_physics(env, pgpe_batch, episode, args.repeats),
+        "raw_ppo_batch": raw_physics(env, cfg.ppo.num_envs, ppo_steps, args.repeats),
+        "pgpe_phase": pgpe_phase(trainer, state, args.repeats) if trainer.trainable else None,
+        "ppo_phase": ppo_phase(trainer, state, args.ppo_updates, args.repeats),
+    }
+    if result["pgpe_phase"]:
+        result["pgpe_ratio"] = (
+            result["pgpe_phase"]["sim_steps_per_s"] / result["raw_pgpe_batch"]["sim_steps_per_s"]
+        )
+    result["ppo_ratio"] = result["ppo_phase"]["sim_steps_per_s"] / result["raw_ppo_batch"]["sim_steps_per_s"]
+    result["peak_memory_bytes"] = peak_memory_bytes()
+
+    out = Path(args.out)
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
+    rows = [
+        ("raw physics", result["raw_pgpe_batch"]),
+        ("PGPE phase", result["pgpe_phase"]),
+        ("raw physics", result["raw_ppo_batch"]),
+        ("PPO phase", result["ppo_phase"]),
+    ]
+    lines = [
+        f"{result['device_kind']} ({result['device']}), jax {result['jax']}, env {args.env}, lowlevel {args.lowlevel}",
+        "",
+        "| what | batch | sim steps/s | compile s |",
+        "|---|---|---|---|",
+    ]
+    for what, row in rows:
+        if row:
+            lines.append(
+                f"| {what} | {row['batch']} | {row['sim_steps_per_s'] / 1e6:.3f} M | {row['compile_s']:.1f} |"
+            )
+    if result["pgpe_phase"]:
+        lines.append(f"\nPGPE / raw: {result['pgpe_ratio']:.1%}")
+    lines.append(f"PPO / raw: {result['ppo_ratio']:.1%}")
+    if result["peak_memory_bytes"]:
+        lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
