@@ -347,7 +347,9 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                     },
                 )
                 metrics_log.write(rows)
-                progress.update(counters["sim_steps"], "ppo", section, rows[-1]["train/return"], sim / dt)
+                returns = [r["train/return"] for r in rows if np.isfinite(r["train/return"])]
+                chunk_return = float(np.mean(returns)) if returns else float("nan")
+                progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim / dt)
             pgpe_state = state.pgpe
             if trainer.trainable:
                 alpha_pgpe = trainer.alpha((section + 1) / sections)

@@ -1,0 +1,558 @@
+"""`evoctl eval`: the evaluation protocol of SPEC §6 (the paper's Appendix H) over finished runs.
+
+Each run's latest complete checkpoint is restored (both policies, and the config from the checkpoint's own
+meta), and `episodes` whole episodes are run as one jitted, vmapped batch, the high level at its mean action.
+Every run uses the same episode keys, split from `PRNGKey(seed)`, so methods meet the same start states. The
+random reference (a uniformly random normalized torque at every simulator step) uses those keys too and is
+cached in the output directory. `scores.py` does the arithmetic; this module finds, restores, rolls out and
+writes. A run that cannot be read is reported by name and skipped: one bad checkpoint does not lose a sweep.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import gc
+import glob
+import io
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from evoctl import checkpoint, scores
+from evoctl.config import EnvConfig, TrainConfig, to_train_config
+from evoctl.envs import EvoEnv, make_env
+from evoctl.envs.bilevel import select
+from evoctl.train import Trainer, TrainState
+
+log = logging.getLogger("evoctl.eval")
+
+VALID_ARGS = ("runs", "episodes", "out", "seed", "reference", "overwrite")
+USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eval] [seed=0] [reference=<csv>]
+                   [overwrite=false]
+
+  runs       run directories (config.yaml + checkpoints/) or sweep directories holding them; comma-separated,
+             globs allowed (quote them), may be repeated
+  episodes   evaluation episodes per checkpoint (positive int)
+  out        output directory: episodes.csv, summary.csv, table.md, scores.png
+  seed       the evaluation seed: episode keys are split from PRNGKey(seed), the same for every run
+  reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
+             earlier summary.csv, to compare across sweeps
+  overwrite  true to replace existing outputs in out
+"""
+OUTPUT_FILES = ("episodes.csv", "summary.csv", "table.md", "scores.png")
+RANDOM_CACHE_FILE = "random_reference.csv"
+LOG_FILE = "eval.log"
+MAX_SEARCH_DEPTH = 8  # how deep below a runs= path to look for run directories
+
+
+class UsageError(ValueError):
+    """A bad `evoctl eval` command line; raised before any JAX work."""
+
+
+class RunError(Exception):
+    """One run that cannot be evaluated; the message says why and the others go on."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalArgs:
+    runs: tuple[str, ...]
+    episodes: int = 128
+    out: Path = Path("eval")
+    seed: int = 0
+    reference: Path | None = None
+    overwrite: bool = False
+
+
+def _parse_int(key: str, value: str, minimum: int) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise UsageError(f"{key}={value!r}: must be an integer") from None
+    if number < minimum:
+        raise UsageError(f"{key}={number}: must be {'positive' if minimum == 1 else f'>= {minimum}'}")
+    return number
+
+
+def _parse_bool(key: str, value: str) -> bool:
+    words = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+    if value.lower() not in words:
+        raise UsageError(f"{key}={value!r}: must be true or false")
+    return words[value.lower()]
+
+
+def parse_args(argv: Sequence[str]) -> EvalArgs:
+    """`key=value` arguments -> EvalArgs. `runs` accumulates over repeats and commas; others: last wins."""
+    runs: list[str] = []
+    values: dict[str, object] = {}
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in VALID_ARGS:
+            raise UsageError(f"unknown argument {arg!r}; valid arguments: {', '.join(VALID_ARGS)}")
+        if key == "runs":
+            runs += [part for part in value.split(",") if part]
+        elif key == "episodes":
+            values[key] = _parse_int(key, value, 1)
+        elif key == "seed":
+            values[key] = _parse_int(key, value, 0)
+        elif key == "overwrite":
+            values[key] = _parse_bool(key, value)
+        elif not value:
+            raise UsageError(f"{key}= needs a value")
+        else:
+            values[key] = Path(value)
+    if not runs:
+        raise UsageError("runs= is required: run or sweep directories (comma-separated, globs allowed)")
+    return EvalArgs(runs=tuple(runs), **values)
+
+
+def _find_in(path: Path, depth: int) -> list[Path]:
+    if (path / checkpoint.CONFIG_FILE).is_file():
+        return [path]
+    if depth == 0 or not path.is_dir():
+        return []
+    children = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith("."))
+    return [run for child in children for run in _find_in(child, depth - 1)]
+
+
+def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
+    """Run directories under `patterns` (runs themselves, or sweeps holding them at any depth up to
+    MAX_SEARCH_DEPTH), resolved, deduplicated and sorted; plus one problem line per pattern that has none."""
+    runs: dict[Path, None] = {}
+    problems = []
+    for pattern in patterns:
+        expanded = str(Path(pattern).expanduser())
+        matches = sorted(glob.glob(expanded)) if glob.has_magic(expanded) else [expanded]
+        matches = [Path(m) for m in matches if Path(m).exists()]
+        if not matches:
+            problems.append(f"runs={pattern}: no such file or directory")
+            continue
+        for path in matches:
+            found = _find_in(path, MAX_SEARCH_DEPTH)
+            if not found:
+                problems.append(
+                    f"{path}: no evoctl run here (a run directory holds {checkpoint.CONFIG_FILE} and "
+                    f"{checkpoint.CHECKPOINT_DIR}/; a sweep directory holds run directories)"
+                )
+            runs.update((run.resolve(), None) for run in found)
+    return sorted(runs), problems
+
+
+def method_name(cfg: TrainConfig) -> str:
+    """The low level's name; an EvoControl variant with a non-linear anneal adds it: `mlp[none]`,
+    `mlp[fixed=0.5]`, `mlp[step=4]`. The baselines run at alpha = 1 whatever the schedule: left out."""
+    name, anneal = cfg.lowlevel.name, cfg.anneal
+    if not scores.is_evocontrol(name) or anneal.schedule == "linear":
+        return name
+    detail = {"fixed": f"={anneal.value:g}", "step": f"={anneal.steps}"}.get(anneal.schedule, "")
+    return f"{name}[{anneal.schedule}{detail}]"
+
+
+def env_options(env_cfg: EnvConfig) -> str:
+    """The env's options as canonical JSON: part of the random reference's cache key."""
+    return json.dumps(env_cfg.overrides, sort_keys=True)
+
+
+def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
+    """The Trainer for evaluating a run of `cfg`, shared (with its compiled `evaluate`) by all runs that
+    differ only in their seed; and the abstract TrainState (`jax.eval_shape`) their checkpoints fill."""
+    return _trainer_and_template(dataclasses.replace(cfg, seed=0, resume=None))
+
+
+@functools.cache
+def _trainer_and_template(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
+    trainer = Trainer(cfg)
+    trainer.ppo  # noqa: B018 -- build the cached env, controller and PPO outside the trace below
+    return trainer, jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+
+
+@dataclasses.dataclass(frozen=True)
+class RestoredRun:
+    run_dir: Path
+    step: int
+    cfg: TrainConfig
+    state: TrainState
+    finished: bool
+
+
+def _brief(err: BaseException) -> str:
+    """One line about `err`: its root cause (Orbax wraps the informative TensorStore error), shortened."""
+    while err.__cause__ is not None:
+        err = err.__cause__
+    first = (str(err).strip().splitlines() or [""])[0].split(" See full TensorStore details")[0]
+    return f"{type(err).__name__}: {first[:300]}"
+
+
+def _fill_empty(template_leaf):
+    """Orbax stores no zero-size leaves; `restore` hands back the abstract template's for them."""
+    if isinstance(template_leaf, jax.ShapeDtypeStruct):
+        return np.zeros(template_leaf.shape, template_leaf.dtype)
+    return template_leaf
+
+
+@contextlib.contextmanager
+def _quiet_async_failures():
+    """Orbax reads a checkpoint's arrays concurrently; when one is corrupt it raises the first error (which
+    is reported) and every other pending read then prints its own traceback, hundreds of lines. Mute those."""
+    hook, asyncio_log = sys.unraisablehook, logging.getLogger("asyncio")
+    level = asyncio_log.level
+    sys.unraisablehook = lambda unraisable: None
+    asyncio_log.setLevel(logging.CRITICAL)
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            try:
+                yield
+            finally:
+                gc.collect()  # the abandoned reads complain when collected: here, while muted
+    finally:
+        sys.unraisablehook = hook
+        asyncio_log.setLevel(level)
+
+
+def restore_run(run_dir: Path) -> RestoredRun:
+    """The latest complete checkpoint of `run_dir`: config from its meta, state from its template.
+    Raises RunError saying what is wrong (no checkpoint, unreadable, incompatible config)."""
+    try:
+        step = checkpoint.latest_step(run_dir)
+    except Exception as err:
+        raise RunError(f"cannot list its checkpoints ({_brief(err)})") from err
+    if step is None:
+        raise RunError(f"no complete checkpoint under {run_dir / checkpoint.CHECKPOINT_DIR}")
+    try:
+        _, meta = checkpoint.restore(run_dir, step)
+    except Exception as err:
+        raise RunError(
+            f"checkpoint {step} is partial or corrupt: its meta does not read ({_brief(err)})"
+        ) from err
+    try:
+        cfg = to_train_config(meta["config"])
+        _, template = evaluation_trainer(cfg)
+    except Exception as err:
+        raise RunError(f"checkpoint {step} has an incompatible config ({_brief(err)})") from err
+    try:
+        with _quiet_async_failures():
+            state, _ = checkpoint.restore(run_dir, step, template)
+    except Exception as err:
+        raise RunError(
+            f"checkpoint {step} is partial or corrupt, or does not match its config ({_brief(err)})"
+        ) from err
+    state = jax.tree.map(_fill_empty, state)
+    return RestoredRun(run_dir, step, cfg, state, finished=step >= cfg.budget.sections)
+
+
+def evaluate_run(run: RestoredRun, episodes: int, seed: int) -> pd.DataFrame:
+    """`episodes` rollouts of the run's two policies, one jitted vmapped batch: rows of EPISODE_COLUMNS.
+
+    alpha is the one the low level was last optimized for, alpha(step / sections): the final alpha
+    alpha(1) for a finished run.
+    """
+    trainer, _ = evaluation_trainer(run.cfg)
+    alpha = jnp.float32(trainer.alpha(run.step / run.cfg.budget.sections))
+    ppo_state = run.state.ppo
+    result = trainer.evaluate(
+        ppo_state, ppo_state.env_state.ll_params, alpha, jax.random.PRNGKey(seed), episodes
+    )
+    result = jax.device_get(result)
+    return pd.DataFrame(
+        {
+            "env": run.cfg.env.name,
+            "method": method_name(run.cfg),
+            "seed": run.cfg.seed,
+            "run_dir": str(run.run_dir),
+            "checkpoint_step": run.step,
+            "episode": np.arange(episodes),
+            "return": np.asarray(result["return"], np.float64),
+            "violations": np.asarray(result["violations"], np.float64),
+        },
+        columns=list(scores.EPISODE_COLUMNS),
+    )
+
+
+def make_random_rollout(env: EvoEnv):
+    """keys [E, 2] -> {"return": [E], "violations": [E]}: per key one episode of `episode_sim_steps`
+    simulator steps, each a uniformly random normalized torque [action_size] in [-1, 1]. The start state is
+    `env.reset(key)`, as in `rollout_returns`, so the reference meets the trained policies' start states;
+    after a termination the state is held and adds no reward, as in the bi-level step."""
+    steps, size = env.episode_sim_steps, env.action_size
+
+    def episode(key):
+        sim = env.reset(key)
+        torques = jax.random.uniform(jax.random.fold_in(key, 1), (steps, size), minval=-1.0, maxval=1.0)
+
+        def sim_step(carry, torque):
+            sim, total, alive = carry
+            stepped = env.step(sim, torque)
+            sim = select(alive > 0, stepped, sim)
+            return (sim, total + alive * stepped.reward, alive * (1.0 - stepped.done)), None
+
+        (sim, total, _), _ = jax.lax.scan(sim_step, (sim, jnp.zeros(()), 1.0 - sim.done), torques)
+        return {"return": total, "violations": sim.metrics.get("violations", jnp.zeros(()))}
+
+    return jax.jit(jax.vmap(episode))
+
+
+def compute_random_return(env_cfg: EnvConfig, seed: int, episodes: int) -> tuple[float, int]:
+    """J_random: the mean return of the random reference over the evaluation's episode keys, and how many
+    episodes went non-finite (left out of the mean)."""
+    env = make_env(env_cfg.name, **env_cfg.overrides)
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    returns = np.asarray(jax.device_get(make_random_rollout(env)(keys)["return"]), np.float64)
+    finite = np.isfinite(returns)
+    return (float(returns[finite].mean()) if finite.any() else math.nan), int((~finite).sum())
+
+
+def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) -> dict[str, float]:
+    """J_random per env, from out/random_reference.csv where env, options, seed and episodes match,
+    else computed and added to it."""
+    path = args.out / RANDOM_CACHE_FILE
+    cache = scores.read_random_cache(path)
+    references = {}
+    task = progress.add_task("random reference", total=len(env_cfgs), status="")
+    for name, env_cfg in sorted(env_cfgs.items()):
+        options = env_options(env_cfg)
+        cached = scores.lookup_random(cache, name, options, args.seed, args.episodes)
+        if cached is not None:
+            references[name] = cached
+            log.info("random reference %s: J_random = %.4f (cached in %s)", name, cached, path)
+        else:
+            t0 = time.perf_counter()
+            references[name], bad = compute_random_return(env_cfg, args.seed, args.episodes)
+            if bad:
+                log.warning(
+                    "random reference %s: %d of %d episodes went NaN, left out", name, bad, args.episodes
+                )
+            cache = scores.add_random(cache, name, options, args.seed, args.episodes, references[name])
+            cache.to_csv(path, index=False)
+            log.info(
+                "random reference %s: J_random = %.4f over %d episodes (%.1f s)",
+                name,
+                references[name],
+                args.episodes,
+                time.perf_counter() - t0,
+            )
+        progress.update(task, advance=1, status=name)
+    return references
+
+
+def plot_scores(summary: pd.DataFrame, path: Path) -> None:
+    """scores.png: grouped bars of the normalized score per env and method with their 95% CIs."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    methods = scores.method_order(summary["method"])
+    envs = sorted(summary["env"].unique())
+    width = 0.8 / len(methods)
+    fig = Figure(figsize=(max(6.0, 0.6 * len(envs) * len(methods) + 2.0), 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for i, method in enumerate(methods):
+        rows = summary[summary["method"] == method].set_index("env").reindex(envs)
+        x = np.arange(len(envs)) + (i - (len(methods) - 1) / 2) * width
+        score = rows["normalized_score"].to_numpy(np.float64)
+        err = np.nan_to_num(
+            np.stack([score - rows["score_ci_low"].to_numpy(np.float64), rows["score_ci_high"] - score]),
+            nan=0.0,
+        )
+        ax.bar(x, np.nan_to_num(score), width, yerr=err, capsize=2, label=method)
+    ax.axhline(0.0, color="black", linewidth=0.8)
+    ax.axhline(100.0, color="gray", linewidth=0.8, linestyle="--")
+    ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if len(envs) > 4 else 0, ha="right")
+    ax.set_ylabel("normalized score R (95% CI)")
+    ax.set_title("0 = random torques, 100 = best non-EvoControl method")
+    ax.legend(fontsize="small", ncols=min(len(methods), 4))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, metadata={"Software": None})
+
+
+@contextlib.contextmanager
+def _reporting(out: Path):
+    """Log lines to stderr (through rich's console while its live bar runs) and out/eval.log, and the bar
+    itself, shown only on a terminal."""
+    from rich.console import Console
+    from rich.highlighter import NullHighlighter
+    from rich.logging import RichHandler
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    tty = sys.stderr.isatty()
+    console = Console(stderr=True)
+    if tty:
+        stream = RichHandler(
+            console=console, show_time=False, show_path=False, markup=False, highlighter=NullHighlighter()
+        )
+    else:
+        stream = logging.StreamHandler(sys.stderr)
+        stream.setFormatter(logging.Formatter("evoctl eval: %(message)s"))
+    logfile = logging.FileHandler(out / LOG_FILE, mode="w")
+    logfile.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    absl = logging.getLogger("absl")
+    absl_level = absl.level
+    absl.setLevel(logging.ERROR)  # Orbax warns on every read-only CheckpointManager
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    log.addHandler(stream)
+    log.addHandler(logfile)
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[status]}"),
+        console=console,
+        disable=not tty,
+    )
+    try:
+        with progress:
+            yield progress
+    finally:
+        for handler in (stream, logfile):
+            log.removeHandler(handler)
+            handler.close()
+        absl.setLevel(absl_level)
+
+
+def _check_out(args: EvalArgs) -> None:
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"out={args.out}: exists and is not a directory")
+    existing = [name for name in OUTPUT_FILES if (args.out / name).exists()]
+    if existing and not args.overwrite:
+        raise UsageError(
+            f"out={args.out} already holds {', '.join(existing)}; pass overwrite=true to replace them, "
+            "or choose another out="
+        )
+
+
+def evaluate_runs(
+    run_dirs: list[Path], args: EvalArgs, progress
+) -> tuple[pd.DataFrame, dict[str, EnvConfig], list[str]]:
+    """Restores and evaluates every run. Returns the episode rows of the evaluated ones, per env name the
+    env config of its first run (J_random's; runs that disagree are reported) and a line per skipped run."""
+    frames, skipped = [], []
+    env_cfgs: dict[str, EnvConfig] = {}
+    task = progress.add_task("checkpoints", total=len(run_dirs), status="")
+    seeds: dict[tuple[str, str, int], Path] = {}
+    for i, run_dir in enumerate(run_dirs, 1):
+        progress.update(task, status=run_dir.name)
+        t0 = time.perf_counter()
+        try:
+            run = restore_run(run_dir)
+            try:
+                frame = evaluate_run(run, args.episodes, args.seed)
+            except Exception as err:
+                raise RunError(f"evaluation of checkpoint {run.step} failed ({_brief(err)})") from err
+        except RunError as err:
+            skipped.append(f"{run_dir}: {err}")
+            log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
+            progress.update(task, advance=1)
+            continue
+        frames.append(frame)
+        key = (run.cfg.env.name, method_name(run.cfg), run.cfg.seed)
+        if key in seeds:
+            log.warning("%s and %s are both %s/%s seed %d: pooled as two seeds", seeds[key], run_dir, *key)
+        seeds.setdefault(key, run_dir)
+        first_env = env_cfgs.setdefault(run.cfg.env.name, run.cfg.env)
+        if run.cfg.env != first_env:
+            log.warning(
+                "%s: env options %s differ from %s of an earlier run on %s; J_random uses the earlier ones",
+                run_dir,
+                env_options(run.cfg.env),
+                env_options(first_env),
+                run.cfg.env.name,
+            )
+        returns = frame["return"].to_numpy()
+        finite = np.isfinite(returns)
+        if not finite.all():
+            log.warning(
+                "%s: %d of %d episodes went NaN, left out of the means",
+                run_dir,
+                (~finite).sum(),
+                len(returns),
+            )
+        log.info(
+            "[%d/%d] %s/%s seed %d, checkpoint %d%s: return %.3f ± %.3f over %d episodes (%.1f s) %s",
+            i,
+            len(run_dirs),
+            *key,
+            run.step,
+            "" if run.finished else f" of {run.cfg.budget.sections} (unfinished run)",
+            np.mean(returns[finite]) if finite.any() else math.nan,
+            np.std(returns[finite]) if finite.any() else math.nan,
+            args.episodes,
+            time.perf_counter() - t0,
+            run_dir,
+        )
+        progress.update(task, advance=1)
+    episodes = (
+        pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(scores.EPISODE_COLUMNS))
+    )
+    return episodes, env_cfgs, skipped
+
+
+def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs) -> None:
+    episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
+    episodes.to_csv(args.out / "episodes.csv", index=False)
+    summary.to_csv(args.out / "summary.csv", index=False)
+    title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
+    (args.out / "table.md").write_text(scores.format_table(summary, title))
+    plot_scores(summary, args.out / "scores.png")
+
+
+def main(argv: Sequence[str]) -> None:
+    """`evoctl eval key=value...`: exits non-zero on a bad command line or when no run could be evaluated."""
+    if any(arg in ("-h", "--help", "help") for arg in argv):
+        print(USAGE)
+        return
+    try:
+        args = parse_args(argv)
+        fixed = scores.read_reference(args.reference) if args.reference is not None else None
+        _check_out(args)
+    except (UsageError, ValueError) as err:
+        raise SystemExit(f"evoctl eval: {err}\n\n{USAGE}") from None
+    run_dirs, problems = find_runs(args.runs)
+    for line in problems:
+        print(f"evoctl eval: {line}", file=sys.stderr)
+    if not run_dirs:
+        raise SystemExit("evoctl eval: no run to evaluate")
+    args.out.mkdir(parents=True, exist_ok=True)
+    with _reporting(args.out) as progress:
+        log.info(
+            "%d run(s), %d episodes each, seed %d -> %s", len(run_dirs), args.episodes, args.seed, args.out
+        )
+        episodes, env_cfgs, skipped = evaluate_runs(run_dirs, args, progress)
+        if episodes.empty:
+            raise SystemExit(f"evoctl eval: none of the {len(run_dirs)} run(s) could be evaluated")
+        method_returns = scores.compute_method_returns(episodes)
+        if fixed is None:
+            random = random_references(env_cfgs, args, progress)
+        else:
+            random = {}
+            missing = sorted(set(episodes["env"]) - set(fixed["env"]))
+            if missing:
+                log.warning(
+                    "reference=%s has no row for %s: their scores are n/a", args.reference, ", ".join(missing)
+                )
+        references = scores.compute_references(method_returns, random, fixed)
+        for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
+            log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
+        summary = scores.compute_summary(method_returns, references)
+        write_outputs(episodes, summary, args)
+        for line in problems + skipped:
+            log.warning("not evaluated: %s", line)
+        log.info(
+            "%d of %d run(s) evaluated%s; wrote %s to %s",
+            len(run_dirs) - len(skipped),
+            len(run_dirs),
+            f", {len(skipped)} skipped" if skipped else "",
+            ", ".join(OUTPUT_FILES),
+            args.out,
+        )
+    print((args.out / "table.md").read_text())

@@ -1,0 +1,278 @@
+"""The normalized score of Table 3 (SPEC §6, the paper's Appendix H), as functions on pandas DataFrames.
+
+`R = 100 * (J - J_random) / (J_best - J_random)`: 0 is a uniformly random torque at every simulator step,
+100 the best non-EvoControl method evaluated on that environment. Reported: the mean over all rollouts of all
+seeds with a 95% confidence interval by the normal approximation, `mean ± 1.96 * std / sqrt(n)` over the
+pooled per-episode values [ours]. R is affine in J, so the score's mean and CI are the return's mapped through
+it: the best baseline then scores exactly 100 and the random reference exactly 0, with no rounding in between.
+
+No JAX here: `evaluate.py` produces the episodes, this module only does the arithmetic and the table.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+EPISODE_COLUMNS = ("env", "method", "seed", "run_dir", "checkpoint_step", "episode", "return", "violations")
+SUMMARY_COLUMNS = (
+    "env",
+    "method",
+    "n_seeds",
+    "n_episodes",
+    "mean_return",
+    "return_ci_low",
+    "return_ci_high",
+    "normalized_score",
+    "score_ci_low",
+    "score_ci_high",
+    "random_return",
+    "best_baseline_return",
+    "best_baseline_method",
+)
+# One row per env; the columns summary.csv also has, so an earlier summary.csv is a valid `reference=`.
+REFERENCE_COLUMNS = ("env", "random_return", "best_baseline_return")
+RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "mean_return")
+Z_95 = 1.959963984540054  # the standard normal's 97.5% quantile
+EVOCONTROL_PREFIX = "mlp"
+REFERENCE_METHOD = "(reference)"  # best_baseline_method when J_best came from a reference CSV without one
+
+
+def is_evocontrol(method: str) -> bool:
+    """EvoControl methods (the MLP low levels, any anneal) never set J_best."""
+    return method.startswith(EVOCONTROL_PREFIX)
+
+
+def method_order(methods) -> list[str]:
+    """Baselines first, then EvoControl variants, each alphabetically (the column order of Table 3)."""
+    return sorted(set(methods), key=lambda m: (is_evocontrol(m), m))
+
+
+def compute_ci(values) -> tuple[float, float, float]:
+    """(mean, low, high) of the 95% normal-approximation CI of the mean of `values` [n]; NaNs are ignored.
+
+    With fewer than two values the spread is unknown and low = high = NaN.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    if x.size < 2:
+        return mean, math.nan, math.nan
+    half = Z_95 * float(x.std(ddof=1)) / math.sqrt(x.size)
+    return mean, mean - half, mean + half
+
+
+def compute_normalized(returns, random_return, best_return):
+    """R = 100 (J - J_random) / (J_best - J_random), elementwise; NaN where J_best == J_random (undefined)."""
+    j, j_random, j_best = (np.asarray(a, dtype=np.float64) for a in (returns, random_return, best_return))
+    span = j_best - j_random
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(span != 0, 100.0 * (j - j_random) / np.where(span != 0, span, 1.0), np.nan)
+
+
+def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per (env, method): n_seeds (runs), n_episodes (finite returns) and the mean return with its CI."""
+    rows = []
+    for (env, method), group in episodes.groupby(["env", "method"], sort=True):
+        mean, low, high = compute_ci(group["return"])
+        rows.append(
+            {
+                "env": env,
+                "method": method,
+                "n_seeds": int(group["run_dir"].nunique()),
+                "n_episodes": int(np.isfinite(group["return"].to_numpy(np.float64)).sum()),
+                "mean_return": mean,
+                "return_ci_low": low,
+                "return_ci_high": high,
+            }
+        )
+    columns = ["env", "method", "n_seeds", "n_episodes", "mean_return", "return_ci_low", "return_ci_high"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def compute_best_baselines(method_returns: pd.DataFrame) -> pd.DataFrame:
+    """Per env: the non-EvoControl method with the highest mean return (ties: the first by name).
+
+    method_returns: `compute_method_returns`' frame. Envs without a baseline get NaN and an empty method.
+    Returns columns env, best_baseline_return, best_baseline_method.
+    """
+    rows = []
+    for env, group in method_returns.groupby("env", sort=True):
+        baselines = group[~group["method"].map(is_evocontrol) & np.isfinite(group["mean_return"])]
+        if baselines.empty:
+            rows.append({"env": env, "best_baseline_return": math.nan, "best_baseline_method": ""})
+            continue
+        baselines = baselines.sort_values("method", kind="stable")
+        best = baselines.loc[baselines["mean_return"].idxmax()]
+        rows.append(
+            {"env": env, "best_baseline_return": best["mean_return"], "best_baseline_method": best["method"]}
+        )
+    return pd.DataFrame(rows, columns=["env", "best_baseline_return", "best_baseline_method"])
+
+
+def compute_references(
+    method_returns: pd.DataFrame, random_returns: dict[str, float], fixed: pd.DataFrame | None = None
+) -> pd.DataFrame:
+    """Per env: random_return, best_baseline_return, best_baseline_method.
+
+    Without `fixed`, J_random comes from `random_returns` {env: mean return} and J_best from this
+    evaluation's baselines. With `fixed` (a `read_reference` frame) both come from it, for every env;
+    envs missing from it get NaN.
+    """
+    envs = sorted(method_returns["env"].unique())
+    if fixed is not None:
+        table = fixed.set_index("env").reindex(envs)
+        table["best_baseline_method"] = table["best_baseline_method"].fillna("")
+        return table.reset_index()[["env", "random_return", "best_baseline_return", "best_baseline_method"]]
+    best = compute_best_baselines(method_returns).set_index("env").reindex(envs)
+    best["random_return"] = [random_returns.get(env, math.nan) for env in envs]
+    best["best_baseline_method"] = best["best_baseline_method"].fillna("")
+    return best.reset_index()[["env", "random_return", "best_baseline_return", "best_baseline_method"]]
+
+
+def compute_summary(method_returns: pd.DataFrame, references: pd.DataFrame) -> pd.DataFrame:
+    """summary.csv: `compute_method_returns` joined with `compute_references`, plus the scores.
+
+    The score's mean and CI are the return's mapped through R (affine), which equals the mean and the
+    normal-approximation CI of the pooled per-episode scores; a negative J_best - J_random swaps the ends.
+    """
+    table = method_returns.merge(references, on="env", how="left")
+    j_random, j_best = table["random_return"], table["best_baseline_return"]
+    table["normalized_score"] = compute_normalized(table["mean_return"], j_random, j_best)
+    ends = [compute_normalized(table[c], j_random, j_best) for c in ("return_ci_low", "return_ci_high")]
+    table["score_ci_low"] = np.fmin(*ends)
+    table["score_ci_high"] = np.fmax(*ends)
+    table["score_ci_low"] = table["score_ci_low"].where(np.isfinite(ends[0]) & np.isfinite(ends[1]))
+    table["score_ci_high"] = table["score_ci_high"].where(np.isfinite(ends[0]) & np.isfinite(ends[1]))
+    order = {m: i for i, m in enumerate(method_order(table["method"]))}
+    table = table.sort_values(["env", "method"], key=lambda c: c.map(order) if c.name == "method" else c)
+    return table[list(SUMMARY_COLUMNS)].reset_index(drop=True)
+
+
+def read_reference(path: Path) -> pd.DataFrame:
+    """A `reference=` CSV: env, random_return, best_baseline_return (best_baseline_method optional).
+
+    Any earlier summary.csv qualifies (its rows of one env share these values); rows with an empty value
+    are left out. Raises ValueError naming the missing columns, a non-numeric value or an env given two
+    different references.
+    """
+    path = Path(path)
+    try:
+        raw = pd.read_csv(path)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"reference={path}: cannot read it as CSV ({err})") from None
+    missing = [c for c in REFERENCE_COLUMNS if c not in raw.columns]
+    if missing:
+        raise ValueError(
+            f"reference={path}: missing column(s) {', '.join(missing)}; "
+            f"needs {', '.join(REFERENCE_COLUMNS)} (best_baseline_method optional)"
+        )
+    table = pd.DataFrame({"env": raw["env"].astype(str)})
+    for column in ("random_return", "best_baseline_return"):
+        table[column] = pd.to_numeric(raw[column], errors="coerce")
+        if (table[column].isna() & raw[column].notna()).any():
+            raise ValueError(f"reference={path}: column {column} has a non-numeric value")
+    if "best_baseline_method" in raw.columns:
+        table["best_baseline_method"] = raw["best_baseline_method"].fillna("").astype(str)
+    else:
+        table["best_baseline_method"] = REFERENCE_METHOD
+    # an empty value (a summary row of an env without a baseline) is no reference for that env
+    table = table.dropna(subset=["random_return", "best_baseline_return"]).drop_duplicates()
+    clashes = sorted(table.loc[table["env"].duplicated(), "env"].unique())
+    if clashes:
+        raise ValueError(f"reference={path}: env(s) {', '.join(clashes)} have more than one reference")
+    return table.sort_values("env").reset_index(drop=True)
+
+
+def read_random_cache(path: Path) -> pd.DataFrame:
+    """random_reference.csv (RANDOM_CACHE_COLUMNS), or an empty frame if it is missing or unreadable."""
+    empty = pd.DataFrame(columns=list(RANDOM_CACHE_COLUMNS))
+    if not Path(path).is_file():
+        return empty
+    try:
+        table = pd.read_csv(path, dtype={"env": str, "env_options": str})
+    except (OSError, ValueError):
+        return empty
+    if list(table.columns) != list(RANDOM_CACHE_COLUMNS):
+        return empty
+    return table
+
+
+def lookup_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int) -> float | None:
+    """The cached J_random of exactly this env, env options, seed and episode count, else None."""
+    hit = cache[
+        (cache["env"] == env)
+        & (cache["env_options"] == env_options)
+        & (cache["seed"] == seed)
+        & (cache["episodes"] == episodes)
+    ]
+    return None if hit.empty else float(hit["mean_return"].iloc[-1])
+
+
+def add_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int, mean_return: float):
+    """The cache with this entry added (replacing one with the same key)."""
+    keep = ~(
+        (cache["env"] == env)
+        & (cache["env_options"] == env_options)
+        & (cache["seed"] == seed)
+        & (cache["episodes"] == episodes)
+    )
+    row = pd.DataFrame([[env, env_options, seed, episodes, mean_return]], columns=list(RANDOM_CACHE_COLUMNS))
+    parts = [part for part in (cache[keep], row) if not part.empty]
+    return pd.concat(parts, ignore_index=True).sort_values(["env", "env_options", "seed", "episodes"])
+
+
+def format_cell(score: float, low: float, high: float) -> str:
+    if not np.isfinite(score):
+        return "n/a"
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return f"{score:.1f}"
+    return f"{score:.1f} ± {(high - low) / 2:.1f}"
+
+
+def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scores R") -> str:
+    """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
+    the best score of each row in bold, like the paper's Table 3."""
+    methods = method_order(summary["method"])
+    envs = sorted(summary["env"].unique())
+    cells = summary.set_index(["env", "method"])
+    lines = [
+        f"# {title}",
+        "",
+        "| Environment | " + " | ".join(methods) + " |",
+        "|---|" + "---:|" * len(methods),
+    ]
+    for env in envs:
+        row = cells.loc[env]
+        scores = row["normalized_score"].astype(float)
+        best = scores.max() if np.isfinite(scores).any() else math.nan
+        cols = []
+        for method in methods:
+            if method not in row.index:
+                cols.append("—")
+                continue
+            r = row.loc[method]
+            cell = format_cell(r["normalized_score"], r["score_ci_low"], r["score_ci_high"])
+            cols.append(f"**{cell}**" if r["normalized_score"] == best else cell)
+        lines.append(f"| {env} | " + " | ".join(cols) + " |")
+    refs = summary.drop_duplicates("env").set_index("env").loc[envs]
+    lines += [
+        "",
+        "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
+        "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
+        "seeds ± the 95% CI half-width (normal approximation).",
+        "",
+        "| Environment | J_random | J_best | best baseline |",
+        "|---|---:|---:|---|",
+    ]
+    for env, ref in refs.iterrows():
+        lines.append(
+            f"| {env} | {ref['random_return']:.3f} | {ref['best_baseline_return']:.3f} | "
+            f"{ref['best_baseline_method'] or '—'} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,277 @@
+"""`evoctl eval` end to end through real processes, on a budget=smoke sweep of two baselines and EvoControl;
+plus its command line and run discovery in-process."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from evoctl import checkpoint, scores
+from evoctl.config import AnnealConfig, LowLevelConfig, TrainConfig
+from evoctl.evaluate import UsageError, find_runs, method_name, parse_args
+
+EPISODES = 8
+RUNS = ("reacher1d-mlp-seed0", "reacher1d-pd-seed0", "reacher1d-torque-seed0")
+
+
+def evoctl(*args, cwd, timeout=600):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run(
+        [sys.executable, "-m", "evoctl", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("eval")
+    sweep = root / "sweep"
+    result = evoctl(
+        "train",
+        "-m",
+        "budget=smoke",
+        "env=reacher1d",
+        "lowlevel=pd,torque,mlp",
+        "seed=0",
+        f"hydra.sweep.dir={sweep}",
+        cwd=root,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert sorted(p.name for p in sweep.iterdir() if (p / "config.yaml").is_file()) == list(RUNS)
+    return sweep
+
+
+def make_bad_runs(sweep: Path, broken: Path) -> None:
+    """A corrupt checkpoint, one of a config this version cannot build, and a run without checkpoints."""
+    corrupt = broken / "corrupt-pd"
+    shutil.copytree(sweep / "reacher1d-pd-seed0", corrupt)
+    step = checkpoint.latest_step(corrupt)
+    data = [p for p in (corrupt / "checkpoints" / str(step) / "state").rglob("*") if p.is_file()]
+    data = [p for p in data if "/d/" in str(p)]
+    assert data
+    for path in data:
+        path.write_bytes(path.read_bytes()[:10])
+    incompatible = broken / "incompatible-torque"
+    shutil.copytree(sweep / "reacher1d-torque-seed0", incompatible)
+    meta_file = incompatible / "checkpoints" / str(step) / "meta" / "metadata"
+    meta = json.loads(meta_file.read_text())
+    meta["config"]["ppo"]["future_option"] = 1
+    meta_file.write_text(json.dumps(meta))
+    (broken / "no-checkpoint").mkdir()
+    shutil.copy(sweep / "reacher1d-pd-seed0" / "config.yaml", broken / "no-checkpoint" / "config.yaml")
+
+
+@pytest.fixture(scope="module")
+def evaluated(sweep):
+    """The sweep, bad runs and an empty directory, evaluated twice into out_a and out_b."""
+    root = sweep.parent
+    make_bad_runs(sweep, root / "broken")
+    (root / "empty").mkdir()
+    results = {}
+    for name in ("out_a", "out_b"):
+        results[name] = evoctl(
+            "eval",
+            f"runs={sweep},{root / 'broken'}",
+            f"runs={root / 'empty'}",
+            f"episodes={EPISODES}",
+            f"out={root / name}",
+            cwd=root,
+        )
+        assert results[name].returncode == 0, results[name].stderr[-3000:]
+    return root, results
+
+
+@pytest.mark.slow
+def test_outputs_have_exactly_the_listed_columns(evaluated):
+    root, _ = evaluated
+    out = root / "out_a"
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert tuple(episodes.columns) == scores.EPISODE_COLUMNS
+    assert tuple(pd.read_csv(out / "summary.csv").columns) == scores.SUMMARY_COLUMNS
+    assert len(episodes) == len(RUNS) * EPISODES
+    for _, run in episodes.groupby("run_dir"):
+        assert list(run["episode"]) == list(range(EPISODES))
+        assert (run["checkpoint_step"] == 2).all() and (run["seed"] == 0).all()
+    assert sorted(Path(p).name for p in episodes["run_dir"].unique()) == list(RUNS)
+    table = (out / "table.md").read_text().splitlines()
+    assert "| Environment | pd | torque | mlp |" in table
+    assert any(line.startswith("| reacher1d | ") and " ± " in line for line in table)
+    png = (out / "scores.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+@pytest.mark.slow
+def test_best_baseline_scores_100_random_scores_0_and_cis_contain_means(evaluated):
+    root, _ = evaluated
+    summary = pd.read_csv(root / "out_a" / "summary.csv").set_index("method")
+    assert list(summary.index) == ["pd", "torque", "mlp"]
+    assert (summary["n_seeds"] == 1).all() and (summary["n_episodes"] == EPISODES).all()
+    best = summary["best_baseline_method"].iloc[0]
+    assert (summary["best_baseline_method"] == best).all() and best in ("pd", "torque")
+    assert summary.loc[best, "mean_return"] == summary.loc[["pd", "torque"], "mean_return"].max()
+    assert summary.loc[best, "normalized_score"] == 100.0
+    j_random = summary["random_return"].iloc[0]
+    assert scores.compute_normalized(j_random, j_random, summary.loc[best, "best_baseline_return"]) == 0.0
+    cached = pd.read_csv(root / "out_a" / "random_reference.csv")
+    assert list(cached["episodes"]) == [EPISODES] and list(cached["seed"]) == [0]
+    assert cached["mean_return"].iloc[0] == j_random
+    assert j_random < summary.loc[best, "mean_return"]  # a trained baseline beats random torques
+    for low, mean, high in (
+        ("return_ci_low", "mean_return", "return_ci_high"),
+        ("score_ci_low", "normalized_score", "score_ci_high"),
+    ):
+        assert (summary[low] < summary[mean]).all() and (summary[mean] < summary[high]).all()
+    episodes = pd.read_csv(root / "out_a" / "episodes.csv")
+    means = episodes.groupby("method")["return"].mean()
+    pd.testing.assert_series_equal(means.loc[summary.index], summary["mean_return"], check_names=False)
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_csvs(evaluated):
+    root, _ = evaluated
+    for name in ("episodes.csv", "summary.csv", "random_reference.csv", "table.md"):
+        assert (root / "out_a" / name).read_bytes() == (root / "out_b" / name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_bad_runs_are_reported_by_name_and_skipped(evaluated):
+    root, results = evaluated
+    stderr = results["out_a"].stderr
+    broken = root / "broken"
+    lines = [line for line in stderr.splitlines() if "skipped" in line]
+    assert any(f"{broken / 'corrupt-pd'}: checkpoint 2 is partial or corrupt" in line for line in lines)
+    assert any(
+        f"{broken / 'incompatible-torque'}: checkpoint 2 has an incompatible config" in line
+        and "future_option" in line
+        for line in lines
+    )
+    assert any(f"{broken / 'no-checkpoint'}: no complete checkpoint" in line for line in lines)
+    assert f"{root / 'empty'}: no evoctl run here" in stderr
+    assert "3 of 6 run(s) evaluated, 3 skipped" in stderr
+    assert "Traceback" not in stderr and "Event loop is closed" not in stderr
+
+
+@pytest.mark.slow
+def test_existing_outputs_are_kept_unless_overwrite(evaluated):
+    root, _ = evaluated
+    out = root / "out_c"
+    shutil.copytree(root / "out_a", out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    refused = evoctl("eval", f"runs={root / 'sweep'}", f"out={out}", cwd=root, timeout=120)
+    assert refused.returncode != 0
+    assert "already holds episodes.csv, summary.csv, table.md, scores.png" in refused.stderr
+    assert "overwrite=true" in refused.stderr and "Traceback" not in refused.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+    pd_run = root / "sweep" / "reacher1d-pd-seed0"
+    replaced = evoctl(
+        "eval", f"runs={pd_run}", f"episodes={EPISODES}", f"out={out}", "overwrite=true", cwd=root
+    )
+    assert replaced.returncode == 0, replaced.stderr[-3000:]
+    assert "random reference reacher1d: J_random" in replaced.stderr and "(cached in" in replaced.stderr
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert set(episodes["method"]) == {"pd"} and len(episodes) == EPISODES
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary["method"]) == ["pd"] and summary["normalized_score"].iloc[0] == 100.0
+    old = pd.read_csv(root / "out_a" / "summary.csv")
+    assert summary["random_return"].iloc[0] == old["random_return"].iloc[0]
+    assert (out / "random_reference.csv").read_bytes() == before["random_reference.csv"]
+
+
+@pytest.mark.slow
+def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
+    root, _ = evaluated
+    result = evoctl(
+        "eval",
+        f"runs={root / 'sweep' / 'reacher1d-mlp-seed0'}",
+        f"episodes={EPISODES}",
+        f"reference={root / 'out_a' / 'summary.csv'}",
+        f"out={root / 'out_d'}",
+        cwd=root,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert not (root / "out_d" / "random_reference.csv").exists()  # J_random came from the reference
+    alone = pd.read_csv(root / "out_d" / "summary.csv").set_index("method").loc["mlp"]
+    together = pd.read_csv(root / "out_a" / "summary.csv").set_index("method").loc["mlp"]
+    pd.testing.assert_series_equal(alone, together)
+
+
+def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):
+    result = evoctl("eval", "runs=x", "episode=3", cwd=tmp_path, timeout=120)
+    assert result.returncode != 0
+    assert (
+        "unknown argument 'episode=3'; valid arguments: runs, episodes, out, seed, reference, overwrite"
+        in (result.stderr)
+    )
+    assert "Traceback" not in result.stderr and not (tmp_path / "eval").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        ([], "runs= is required"),
+        (["runs=a", "episodes=0"], "episodes=0: must be positive"),
+        (["runs=a", "episodes=many"], "episodes='many': must be an integer"),
+        (["runs=a", "seed=-1"], "seed=-1: must be >= 0"),
+        (["runs=a", "overwrite=maybe"], "overwrite='maybe': must be true or false"),
+        (["runs=a", "out="], "out= needs a value"),
+        (["runs=a", "sweep"], "unknown argument 'sweep'"),
+    ],
+)
+def test_bad_arguments(argv, message):
+    with pytest.raises(UsageError) as err:
+        parse_args(argv)
+    assert message in str(err.value)
+
+
+def test_arguments_are_typed_and_runs_accumulate():
+    args = parse_args(
+        ["runs=a,b", "runs=c", "episodes=16", "seed=3", "out=o", "overwrite=true", "reference=r.csv"]
+    )
+    assert args.runs == ("a", "b", "c") and args.episodes == 16 and args.seed == 3
+    assert args.out == Path("o") and args.overwrite is True and args.reference == Path("r.csv")
+    assert parse_args(["runs=a"]).episodes == 128
+
+
+def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
+    for run in ("s1/a-seed0", "s1/a-seed1", "s2/deep/b-seed0", "single"):
+        (tmp_path / run / "checkpoints").mkdir(parents=True)
+        (tmp_path / run / "config.yaml").write_text("seed: 0\n")
+    (tmp_path / "s1" / ".hydra").mkdir()
+    (tmp_path / "s1" / ".hydra" / "config.yaml").write_text("hidden: true\n")
+    (tmp_path / "nothing").mkdir()
+    runs, problems = find_runs(
+        [
+            str(tmp_path / "s*"),
+            str(tmp_path / "single"),
+            str(tmp_path / "s1" / "a-seed0"),
+            str(tmp_path / "nothing"),
+            str(tmp_path / "gone"),
+        ]
+    )
+    found = [str(p.relative_to(tmp_path.resolve())) for p in runs]
+    assert found == ["s1/a-seed0", "s1/a-seed1", "s2/deep/b-seed0", "single"]  # deduplicated, sorted
+    assert problems == [
+        f"{tmp_path / 'nothing'}: no evoctl run here (a run directory holds config.yaml and checkpoints/; "
+        "a sweep directory holds run directories)",
+        f"runs={tmp_path / 'gone'}: no such file or directory",
+    ]
+
+
+def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
+    cfg = lambda name, **anneal: TrainConfig(lowlevel=LowLevelConfig(name), anneal=AnnealConfig(**anneal))
+    assert method_name(cfg("mlp")) == "mlp"
+    assert method_name(cfg("mlp", schedule="none")) == "mlp[none]"
+    assert method_name(cfg("mlp_joint", schedule="cosine")) == "mlp_joint[cosine]"
+    assert method_name(cfg("mlp", schedule="fixed", value=0.25)) == "mlp[fixed=0.25]"
+    assert method_name(cfg("mlp", schedule="step", steps=3)) == "mlp[step=3]"
+    assert method_name(cfg("pd", schedule="none")) == "pd"  # baselines run at alpha = 1 anyway

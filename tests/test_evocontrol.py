@@ -1,0 +1,82 @@
+"""EvoControl's sectioned loop (Algorithm 2) in-process on reacher1d: PGPE improves the low level, alpha
+anneals to 0, and the checkpoint holds both policies and the PGPE state."""
+
+import csv
+
+import jax
+import numpy as np
+import pytest
+
+from evoctl import checkpoint
+from evoctl.algos import pgpe
+from evoctl.algos.pgpe import PGPEConfig
+from evoctl.algos.ppo import PPOConfig
+from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
+from evoctl.train import Trainer, run_training
+
+
+def tiny_config(lowlevel="mlp", anneal="linear", **pgpe_kwargs):
+    return TrainConfig(
+        env=EnvConfig(name="reacher1d"),
+        lowlevel=LowLevelConfig(name=lowlevel),
+        ppo=PPOConfig(num_envs=16, num_steps=8, num_minibatches=2, update_epochs=2, hidden_sizes=(32, 32)),
+        pgpe=PGPEConfig(**{"pop_size": 16, "rollouts": 8, "generations": 10, **pgpe_kwargs}),
+        anneal=AnnealConfig(schedule=anneal),
+        budget=BudgetConfig(name="test", hl_steps=1024, sections=2, ppo_chunks=1, eval_episodes=4),
+        seed=3,
+    )
+
+
+@pytest.fixture(scope="module")
+def evocontrol_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("evocontrol")
+    cfg = tiny_config()
+    summary = run_training(cfg, run_dir)
+    with (run_dir / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return cfg, run_dir, summary, rows
+
+
+def test_alpha_follows_the_schedule_and_ends_at_zero(evocontrol_run):
+    _, _, summary, rows = evocontrol_run
+    alphas = {(r["phase"], int(r["section"])): float(r["alpha"]) for r in rows}
+    # PPO of section k at alpha(k/K), PGPE at alpha((k+1)/K), K = 2, linear
+    assert alphas == {("ppo", 0): 1.0, ("pgpe", 0): 0.5, ("ppo", 1): 0.5, ("pgpe", 1): 0.0}
+    assert summary["final_alpha"] == 0.0
+
+
+def test_pgpe_improves_the_low_level_fitness(evocontrol_run):
+    _, _, _, rows = evocontrol_run
+    fitness = [
+        float(r["train/pgpe/mean_fitness"]) for r in rows if r["phase"] == "pgpe" and r["section"] == "1"
+    ]
+    assert len(fitness) == 10
+    # pure MLP (alpha 0) starting near zero torque: the population's mean return must rise
+    assert np.mean(fitness[-3:]) > np.mean(fitness[:3]) + 1.0, fitness
+
+
+def test_checkpoint_holds_both_policies_and_the_pgpe_state(evocontrol_run):
+    cfg, run_dir, _, _ = evocontrol_run
+    assert checkpoint.complete_steps(run_dir) == [1, 2]
+    trainer = Trainer(cfg)
+    template = trainer.init(jax.random.PRNGKey(0))
+    state, meta = checkpoint.restore(run_dir, 2, template)
+    assert meta["section"] == 2 and meta["config"]["lowlevel"]["name"] == "mlp"
+    assert int(state.pgpe.generation) == 2 * cfg.pgpe.generations
+    unravel = pgpe.flatten_params(template.ppo.env_state.ll_params)[1]
+    # the low level that runs is the PGPE center
+    for a, b in zip(
+        jax.tree.leaves(unravel(state.pgpe.center)), jax.tree.leaves(state.ppo.env_state.ll_params)
+    ):
+        np.testing.assert_array_equal(a, b)
+    assert float(state.ppo.env_state.alpha) == 0.5  # the alpha of the last PPO phase
+    assert int(state.ppo.update_step) == 2 * trainer.updates_per_section
+    initial = pgpe.flatten_params(template.ppo.env_state.ll_params)[0]
+    assert np.abs(np.asarray(state.pgpe.center) - np.asarray(initial)).max() > 1e-3  # PGPE moved it
+
+
+def test_baselines_skip_the_pgpe_phase(tmp_path):
+    summary = run_training(tiny_config(lowlevel="pd"), tmp_path)
+    with (tmp_path / "metrics.csv").open() as f:
+        phases = {r["phase"] for r in csv.DictReader(f)}
+    assert phases == {"ppo"} and summary["pgpe_sim_steps"] == 0 and summary["final_alpha"] == 1.0

@@ -1,0 +1,207 @@
+"""The normalized-score arithmetic of `evoctl eval` (scores.py) against direct formulas; no JAX."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from evoctl import scores
+
+
+def make_episodes(returns_by_run: dict[tuple[str, str, int], list[float]]) -> pd.DataFrame:
+    rows = []
+    for (env, method, seed), returns in returns_by_run.items():
+        for episode, value in enumerate(returns):
+            rows.append(
+                {
+                    "env": env,
+                    "method": method,
+                    "seed": seed,
+                    "run_dir": f"/runs/{env}-{method}-seed{seed}",
+                    "checkpoint_step": 8,
+                    "episode": episode,
+                    "return": value,
+                    "violations": 0.0,
+                }
+            )
+    return pd.DataFrame(rows, columns=list(scores.EPISODE_COLUMNS))
+
+
+@pytest.fixture
+def episodes():
+    rng = np.random.default_rng(0)
+    runs = {}
+    for env, offset in (("ant", 0.0), ("hopper", 50.0)):
+        for method, mean in (("pd", 10.0), ("torque", 30.0), ("mlp", 45.0), ("mlp[none]", 20.0)):
+            for seed in range(3):
+                runs[(env, method, seed)] = list(offset + mean + 5.0 * rng.standard_normal(16))
+    return make_episodes(runs)
+
+
+def test_ci_is_the_normal_approximation_and_contains_the_mean():
+    x = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
+    mean, low, high = scores.compute_ci(x)
+    half = 1.959963984540054 * np.std(x, ddof=1) / np.sqrt(5)
+    assert mean == pytest.approx(6.2)
+    assert (low, high) == pytest.approx((6.2 - half, 6.2 + half))
+    assert low < mean < high
+
+
+def test_ci_of_one_value_has_no_width_and_nans_are_left_out():
+    mean, low, high = scores.compute_ci([3.0])
+    assert mean == 3.0 and math.isnan(low) and math.isnan(high)
+    assert scores.compute_ci([1.0, np.nan, 3.0])[0] == 2.0
+    assert all(math.isnan(v) for v in scores.compute_ci([]))
+
+
+def test_normalized_score_maps_random_to_0_and_best_to_100_exactly():
+    j_random, j_best = -319.99773025512695, -292.76049518585205
+    assert scores.compute_normalized(j_random, j_random, j_best) == 0.0
+    assert scores.compute_normalized(j_best, j_random, j_best) == 100.0
+    assert scores.compute_normalized(-306.379, j_random, j_best) == pytest.approx(50.0, abs=0.01)
+    assert np.isnan(scores.compute_normalized(1.0, 2.0, 2.0))  # J_best == J_random: undefined
+
+
+def test_best_baseline_ignores_evocontrol_and_breaks_ties_by_name():
+    returns = pd.DataFrame(
+        {
+            "env": ["ant"] * 4 + ["swimmer"],
+            "method": ["torque", "pd", "mlp", "mlp_joint", "mlp"],
+            "mean_return": [5.0, 5.0, 99.0, 98.0, 1.0],
+        }
+    )
+    best = scores.compute_best_baselines(returns).set_index("env")
+    assert best.loc["ant", "best_baseline_method"] == "pd"  # the tie with torque goes to the first name
+    assert best.loc["ant", "best_baseline_return"] == 5.0
+    assert best.loc["swimmer", "best_baseline_method"] == ""  # only EvoControl: no J_best
+    assert np.isnan(best.loc["swimmer", "best_baseline_return"])
+
+
+def test_summary_columns_scores_and_cis(episodes):
+    method_returns = scores.compute_method_returns(episodes)
+    random = {"ant": 0.0, "hopper": 40.0}
+    summary = scores.compute_summary(method_returns, scores.compute_references(method_returns, random))
+    assert tuple(summary.columns) == scores.SUMMARY_COLUMNS
+    assert list(summary["method"].unique()) == ["pd", "torque", "mlp", "mlp[none]"]  # baselines first
+    assert (summary["n_seeds"] == 3).all() and (summary["n_episodes"] == 48).all()
+    best = summary[summary["method"] == summary["best_baseline_method"]]
+    assert list(best["method"]) == ["torque", "torque"]
+    assert (best["normalized_score"] == 100.0).all()
+    assert (summary["return_ci_low"] < summary["mean_return"]).all()
+    assert (summary["mean_return"] < summary["return_ci_high"]).all()
+    assert (summary["score_ci_low"] < summary["normalized_score"]).all()
+    assert (summary["normalized_score"] < summary["score_ci_high"]).all()
+    # the score's mean and CI are those of the pooled per-episode normalized scores
+    for row in summary.itertuples():
+        mine = episodes[(episodes["env"] == row.env) & (episodes["method"] == row.method)]["return"]
+        per_episode = scores.compute_normalized(mine, row.random_return, row.best_baseline_return)
+        expected = scores.compute_ci(per_episode)
+        np.testing.assert_allclose(
+            (row.normalized_score, row.score_ci_low, row.score_ci_high), expected, rtol=1e-12
+        )
+
+
+def test_baselines_below_random_swap_the_score_ci_ends():
+    episodes = make_episodes({("ant", "pd", 0): [-5.0, -3.0, -4.0], ("ant", "mlp", 0): [-1.0, 0.0, -2.0]})
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(method_returns, scores.compute_references(method_returns, {"ant": 0.0}))
+    pd_row = summary.set_index("method").loc["pd"]
+    assert pd_row["normalized_score"] == 100.0
+    assert pd_row["score_ci_low"] < 100.0 < pd_row["score_ci_high"]
+
+
+def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):
+    method_returns = scores.compute_method_returns(episodes)
+    first = scores.compute_summary(method_returns, scores.compute_references(method_returns, {"ant": 1.0}))
+    path = tmp_path / "summary.csv"
+    first.to_csv(path, index=False)
+    fixed = scores.read_reference(path)  # an earlier summary.csv is a valid reference
+    assert list(fixed["env"]) == ["ant"]  # hopper had no J_random there: no reference for it
+    only_ant = episodes[(episodes["env"] == "ant") & (episodes["method"] != "torque")]
+    returns_ant = scores.compute_method_returns(only_ant)
+    again = scores.compute_summary(returns_ant, scores.compute_references(returns_ant, {}, fixed))
+    # without torque here, J_best is still torque's from the reference: the same scores as before
+    expected = first[(first["env"] == "ant") & (first["method"] != "torque")].reset_index(drop=True)
+    pd.testing.assert_frame_equal(again, expected)
+
+
+def test_fixed_reference_without_an_env_gives_nan(episodes):
+    fixed = pd.DataFrame(
+        {
+            "env": ["ant"],
+            "random_return": [0.0],
+            "best_baseline_return": [30.0],
+            "best_baseline_method": ["x"],
+        }
+    )
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(method_returns, scores.compute_references(method_returns, {}, fixed))
+    assert summary.loc[summary["env"] == "hopper", "normalized_score"].isna().all()
+    assert summary.loc[summary["env"] == "ant", "normalized_score"].notna().all()
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("env,random_return\nant,1\n", "missing column(s) best_baseline_return"),
+        ("env,random_return,best_baseline_return\nant,1,abc\n", "best_baseline_return has a non-numeric"),
+        ("env,random_return,best_baseline_return\nant,1,2\nant,1,3\n", "ant have more than one reference"),
+    ],
+)
+def test_bad_reference_csv_is_a_clear_error(tmp_path, content, message):
+    path = tmp_path / "ref.csv"
+    path.write_text(content)
+    with pytest.raises(ValueError) as err:
+        scores.read_reference(path)
+    assert message in str(err.value)
+
+
+def test_reference_without_a_method_column_names_itself(tmp_path):
+    path = tmp_path / "ref.csv"
+    path.write_text("env,random_return,best_baseline_return\nant,-1.5,20\n")
+    fixed = scores.read_reference(path)
+    assert fixed.iloc[0].to_dict() == {
+        "env": "ant",
+        "random_return": -1.5,
+        "best_baseline_return": 20.0,
+        "best_baseline_method": scores.REFERENCE_METHOD,
+    }
+
+
+def test_random_cache_round_trips_and_matches_on_every_key(tmp_path):
+    path = tmp_path / "random_reference.csv"
+    cache = scores.read_random_cache(path)  # missing: empty
+    assert cache.empty and tuple(cache.columns) == scores.RANDOM_CACHE_COLUMNS
+    options = '{"dampratio": 1.0, "episode_sim_steps": 1000, "kp": 1.0}'
+    cache = scores.add_random(cache, "reacher1d", options, 0, 8, -319.99773025512695)
+    cache = scores.add_random(cache, "reacher1d", options, 1, 8, -300.0)
+    cache = scores.add_random(cache, "reacher1d", options, 0, 8, -319.99773025512695)  # replaces
+    cache.to_csv(path, index=False)
+    cache = scores.read_random_cache(path)
+    assert len(cache) == 2
+    assert scores.lookup_random(cache, "reacher1d", options, 0, 8) == -319.99773025512695  # exact
+    assert scores.lookup_random(cache, "reacher1d", options, 1, 8) == -300.0
+    assert scores.lookup_random(cache, "reacher1d", options, 0, 16) is None
+    assert scores.lookup_random(cache, "reacher1d", options.replace("1000", "500"), 0, 8) is None
+    assert scores.lookup_random(cache, "ant", options, 0, 8) is None
+    path.write_text("something,else\n1,2\n")
+    assert scores.read_random_cache(path).empty  # a foreign file is ignored, then rewritten
+
+
+def test_table_has_envs_as_rows_methods_as_columns_and_the_best_in_bold(episodes):
+    method_returns = scores.compute_method_returns(episodes[episodes["method"] != "mlp[none]"])
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 40.0})
+    )
+    summary = summary[~((summary["env"] == "hopper") & (summary["method"] == "pd"))]
+    lines = scores.format_table(summary, "T").splitlines()
+    assert lines[0] == "# T"
+    assert lines[2] == "| Environment | pd | torque | mlp |"
+    ant = next(line for line in lines if line.startswith("| ant |")).split(" | ")
+    mlp = summary[(summary["env"] == "ant") & (summary["method"] == "mlp")].iloc[0]
+    half = (mlp["score_ci_high"] - mlp["score_ci_low"]) / 2
+    assert ant[3] == f"**{mlp['normalized_score']:.1f} ± {half:.1f}** |"
+    assert ant[2].startswith("100.0 ± ")
+    hopper = next(line for line in lines if line.startswith("| hopper |")).split(" | ")
+    assert hopper[1] == "—"  # no pd run on hopper
