@@ -162,7 +162,8 @@ def main() -> None:
         ("PPO phase", result["ppo_phase"]),
     ]
     lines = [
-        f"{result['device_kind']} ({result['device']}), jax {result['jax']}, env {args.env}, lowlevel {args.lowlevel}",
+        f"{result['device_kind']} ({result['device']}), jax {result['jax']}, "
+        f"env {args.env}, lowlevel {args.lowlevel}",
         "",
         "| what | batch | sim steps/s | compile s |",
         "|---|---|---|---|",

@@ -66,7 +66,9 @@ def test_checkpoint_holds_both_policies_and_the_pgpe_state(evocontrol_run):
     unravel = pgpe.flatten_params(template.ppo.env_state.ll_params)[1]
     # the low level that runs is the PGPE center
     for a, b in zip(
-        jax.tree.leaves(unravel(state.pgpe.center)), jax.tree.leaves(state.ppo.env_state.ll_params)
+        jax.tree.leaves(unravel(state.pgpe.center)),
+        jax.tree.leaves(state.ppo.env_state.ll_params),
+        strict=True,
     ):
         np.testing.assert_array_equal(a, b)
     assert float(state.ppo.env_state.alpha) == 0.5  # the alpha of the last PPO phase
