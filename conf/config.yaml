@@ -12,6 +12,9 @@ defaults:
 seed: 0
 # resume: a run directory; continues from its latest complete checkpoint with the config saved there.
 resume: null
+# devices: how many local accelerators split the PPO env batch and the PGPE population (one 1-D mesh; see
+# docs/scaling.md); null: all of them. ppo.num_envs and pgpe.pop_size must be divisible by the count.
+devices: null
 
 hydra:
   run:

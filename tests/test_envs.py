@@ -214,6 +214,12 @@ def test_safety_reacher_penalises_and_counts_forces_above_threshold():
     np.testing.assert_array_equal(metrics["violations"], np.cumsum(above))
 
 
+def test_safety_halfcheetah_has_halfcheetah_dynamics():
+    cheetah, safety = make_env("halfcheetah"), make_env("safety_halfcheetah")
+    np.testing.assert_allclose(safety.joints.reflected_inertia, cheetah.joints.reflected_inertia, rtol=1e-9)
+    np.testing.assert_allclose(safety.mj_model.body_mass[:-1], cheetah.mj_model.body_mass, rtol=1e-9)
+
+
 def test_safety_halfcheetah_hurdle_collides():
     env = make_env("safety_halfcheetah", obstacle_prob=1.0, force_threshold=0.0)
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))

@@ -8,12 +8,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import pandas as pd
 import pytest
 
 from evoctl import checkpoint, scores
 from evoctl.config import AnnealConfig, LowLevelConfig, TrainConfig
-from evoctl.evaluate import UsageError, find_runs, method_name, parse_args
+from evoctl.envs import make_env
+from evoctl.evaluate import UsageError, find_runs, make_random_rollout, method_name, parse_args
 
 EPISODES = 8
 RUNS = ("reacher1d-mlp-seed0", "reacher1d-pd-seed0", "reacher1d-torque-seed0")
@@ -275,3 +277,23 @@ def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
     assert method_name(cfg("mlp", schedule="fixed", value=0.25)) == "mlp[fixed=0.25]"
     assert method_name(cfg("mlp", schedule="step", steps=3)) == "mlp[step=3]"
     assert method_name(cfg("pd", schedule="none")) == "pd"  # baselines run at alpha = 1 anyway
+
+
+def test_random_reference_is_a_random_torque_at_every_simulator_step():
+    env = make_env("reacher1d", episode_sim_steps=24)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    returns = make_random_rollout(env)(keys)["return"]
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    for key, got in zip(keys, returns, strict=True):
+        sim = reset(key)  # the evaluation's start state for this episode key
+        torques = jax.random.uniform(
+            jax.random.fold_in(key, 1), (24, env.action_size), minval=-1.0, maxval=1.0
+        )
+        assert len({float(t[0]) for t in torques}) == 24  # a fresh torque every simulator step
+        total = 0.0
+        for torque in torques:
+            sim = step(sim, torque)
+            total += float(sim.reward)
+        assert float(sim.done) == 1.0  # the episode is exactly episode_sim_steps long
+        assert float(got) == pytest.approx(total, rel=1e-5)
+    assert float(returns[0]) != float(returns[1])

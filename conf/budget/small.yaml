@@ -1,15 +1,15 @@
 # @package _global_
-# Learns reacher1d on a laptop CPU in a few minutes.
+# Learns reacher1d on a laptop CPU in a minute or two per method (docs/results.md has what it gives).
 budget:
   name: small
-  hl_steps: 150000
+  hl_steps: 300000
   sections: 8
   ppo_chunks: 2
   eval_episodes: 64
 ppo:
-  num_envs: 128
-  num_minibatches: 4
+  num_envs: 256
+  num_minibatches: 8
 pgpe:
-  pop_size: 32
+  pop_size: 64
   rollouts: 4
   generations: 4

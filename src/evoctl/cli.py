@@ -40,6 +40,8 @@ def _train(argv: list[str]) -> None:
         from evoctl.config import to_train_config
         from evoctl.train import run_training
 
+        enable_compilation_cache()
+
         try:
             train_cfg = to_train_config(cfg)
         except ValueError as err:
@@ -48,6 +50,20 @@ def _train(argv: list[str]) -> None:
 
     sys.argv = ["evoctl train", *argv]
     train_app()
+
+
+CACHE_ENV = "EVOCTL_COMPILATION_CACHE"
+
+
+def enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache, so the jobs of a sweep after the first skip most compilation.
+    `EVOCTL_COMPILATION_CACHE` names the directory (default ~/.cache/evoctl/jax); empty disables it."""
+    import jax
+
+    directory = os.environ.get(CACHE_ENV, str(Path.home() / ".cache" / "evoctl" / "jax"))
+    if directory:
+        jax.config.update("jax_compilation_cache_dir", directory)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _resume_overrides(argv: list[str]) -> list[str]:

@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from evoctl.algos.pgpe import PGPEConfig
 from evoctl.algos.ppo import PPOConfig
 from evoctl.envs import SUBSTEPS, make_options
+from evoctl.sharding import batch_sizes, check_devices, check_divisible
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
 
@@ -123,6 +124,14 @@ class TrainConfig:
     budget: BudgetConfig = dataclasses.field(default_factory=BudgetConfig)
     seed: int = 0
     resume: str | None = None
+    devices: int | None = None
+
+    def __post_init__(self):
+        # The count against this machine's devices is checked when the mesh is built (`sharding.make_mesh`):
+        # a saved config must still load on a machine with fewer devices.
+        check_devices(self.devices)
+        if self.devices is not None:
+            check_divisible(self.devices, batch_sizes(self))
 
     def ppo_updates_per_section(self, substeps: int = SUBSTEPS) -> int:
         """PPO iterations per section. A PPO step is `substeps` simulator steps, so torque_500hz (substeps 1)

@@ -15,7 +15,6 @@ import dataclasses
 import functools
 import gc
 import glob
-import io
 import json
 import logging
 import math
@@ -163,10 +162,16 @@ def env_options(env_cfg: EnvConfig) -> str:
     return json.dumps(env_cfg.overrides, sort_keys=True)
 
 
+# Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
+# differ only there share one compiled `evaluate` (`devices` only shards training).
+RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
+
+
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
     """The Trainer for evaluating a run of `cfg`, shared (with its compiled `evaluate`) by all runs that
     differ only in their seed; and the abstract TrainState (`jax.eval_shape`) their checkpoints fill."""
-    return _trainer_and_template(dataclasses.replace(cfg, seed=0, resume=None))
+    independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
+    return _trainer_and_template(dataclasses.replace(cfg, **independent))
 
 
 @functools.cache
@@ -200,23 +205,40 @@ def _fill_empty(template_leaf):
     return template_leaf
 
 
+ORBAX_READ_NOISE = ("_read_array_index_and_device_put", "in OCDBT database")
+
+
+def _is_orbax_read_noise(text: str, exc: BaseException | None) -> bool:
+    closed_loop = isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+    return closed_loop or any(marker in text for marker in ORBAX_READ_NOISE)
+
+
 @contextlib.contextmanager
-def _quiet_async_failures():
-    """Orbax reads a checkpoint's arrays concurrently; when one is corrupt it raises the first error (which
-    is reported) and every other pending read then prints its own traceback, hundreds of lines. Mute those."""
-    hook, asyncio_log = sys.unraisablehook, logging.getLogger("asyncio")
-    level = asyncio_log.level
-    sys.unraisablehook = lambda unraisable: None
-    asyncio_log.setLevel(logging.CRITICAL)
+def _muted_orbax_read_failures():
+    """Orbax reads a checkpoint's arrays concurrently. When one is corrupt it raises the first error, which
+    is reported, and closes its event loop; every other read then fails on its own, later, in TensorStore's
+    threads, each printing a traceback (unraisable exceptions, asyncio's "exception was never retrieved"):
+    hundreds of lines per corrupt checkpoint. Drop exactly those, for the whole evaluation."""
+    unraisable_hook = sys.unraisablehook
+
+    def hook(unraisable):
+        if not _is_orbax_read_noise(repr(unraisable.object), unraisable.exc_value):
+            unraisable_hook(unraisable)
+
+    class AsyncioFilter(logging.Filter):
+        def filter(self, record):
+            exc = record.exc_info[1] if record.exc_info else None
+            return not _is_orbax_read_noise(record.getMessage(), exc)
+
+    asyncio_filter = AsyncioFilter()
+    logging.getLogger("asyncio").addFilter(asyncio_filter)
+    sys.unraisablehook = hook
     try:
-        with contextlib.redirect_stderr(io.StringIO()):
-            try:
-                yield
-            finally:
-                gc.collect()  # the abandoned reads complain when collected: here, while muted
+        yield
     finally:
-        sys.unraisablehook = hook
-        asyncio_log.setLevel(level)
+        gc.collect()  # abandoned reads complain when collected: before the filters go
+        sys.unraisablehook = unraisable_hook
+        logging.getLogger("asyncio").removeFilter(asyncio_filter)
 
 
 def restore_run(run_dir: Path) -> RestoredRun:
@@ -240,9 +262,9 @@ def restore_run(run_dir: Path) -> RestoredRun:
     except Exception as err:
         raise RunError(f"checkpoint {step} has an incompatible config ({_brief(err)})") from err
     try:
-        with _quiet_async_failures():
-            state, _ = checkpoint.restore(run_dir, step, template)
+        state, _ = checkpoint.restore(run_dir, step, template)
     except Exception as err:
+        gc.collect()  # let the other failed reads of this checkpoint report (muted) now
         raise RunError(
             f"checkpoint {step} is partial or corrupt, or does not match its config ({_brief(err)})"
         ) from err
@@ -291,7 +313,8 @@ def make_random_rollout(env: EvoEnv):
 
         def sim_step(carry, torque):
             sim, total, alive = carry
-            stepped = env.step(sim, torque)
+            # Brax's healthy-reward tasks (hopper...) put a Python float in `metrics` when traced
+            stepped = jax.tree.map(jnp.asarray, env.step(sim, torque))
             sim = select(alive > 0, stepped, sim)
             return (sim, total + alive * stepped.reward, alive * (1.0 - stepped.done)), None
 
@@ -523,7 +546,7 @@ def main(argv: Sequence[str]) -> None:
     if not run_dirs:
         raise SystemExit("evoctl eval: no run to evaluate")
     args.out.mkdir(parents=True, exist_ok=True)
-    with _reporting(args.out) as progress:
+    with _muted_orbax_read_failures(), _reporting(args.out) as progress:
         log.info(
             "%d run(s), %d episodes each, seed %d -> %s", len(run_dirs), args.episodes, args.seed, args.out
         )

@@ -27,7 +27,7 @@ import numpy as np
 from flax import struct
 from omegaconf import OmegaConf
 
-from evoctl import checkpoint
+from evoctl import checkpoint, sharding
 from evoctl.algos import pgpe
 from evoctl.algos.ppo import PPO, PPOState
 from evoctl.config import TrainConfig, to_dict, to_train_config
@@ -102,6 +102,11 @@ class Trainer:
         return VecBiLevelEnv(self.bilevel, self.cfg.ppo.num_envs)
 
     @functools.cached_property
+    def mesh(self) -> jax.sharding.Mesh:
+        """The devices the env batch and the PGPE population are split over (`cfg.devices`)."""
+        return sharding.make_train_mesh(self.cfg)
+
+    @functools.cached_property
     def ppo(self) -> PPO:
         total_updates = self.updates_per_section * self.cfg.budget.sections
         return PPO(
@@ -157,9 +162,9 @@ class Trainer:
 
         def fitness_fn(population, key):
             keys = jax.random.split(key, cfg.rollouts)
-            params = pgpe.unflatten_population(unravel, population)
+            params = pgpe.unflatten_population(unravel, sharding.constrain_batch(population, self.mesh))
             evaluate = lambda p: rollout_returns(self.bilevel, policy, p, alpha, keys)["return"].mean()
-            return jax.vmap(evaluate)(params)
+            return sharding.constrain_batch(jax.vmap(evaluate)(params), self.mesh)
 
         body = lambda state, _: pgpe.generation_step(cfg, fitness_fn, state)
         return jax.lax.scan(body, pgpe_state, length=cfg.generations)
@@ -273,7 +278,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     start = 0
     if cfg.resume:
         saved = to_train_config(OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE)))
-        cfg = dataclasses.replace(saved, resume=cfg.resume)
+        cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
         start = checkpoint.latest_step(run_dir) or 0
     else:
         OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
@@ -281,7 +286,8 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
 
     trainer = Trainer(cfg)
     sections = cfg.budget.sections
-    state = trainer.init(jax.random.PRNGKey(cfg.seed))
+    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
+    log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
     if start:
         state, meta = checkpoint.restore(run_dir, start, state)

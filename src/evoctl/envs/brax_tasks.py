@@ -36,6 +36,16 @@ class BraxTask:
     description: str = ""
 
 
+class MJXSwimmer(swimmer.Swimmer):
+    """Brax 0.14 builds its swimmer for the generalized backend only; the model itself (viscous fluid via
+    `opt.viscosity`, which MJX implements) runs on MJX, so rebuild the pipeline on it. Checked against
+    MuJoCo's C engine in tests/test_envs.py."""
+
+    def __init__(self, backend: str = "mjx", n_frames: int = 1, **kwargs):
+        super().__init__(backend="generalized", n_frames=n_frames, **kwargs)
+        PipelineEnv.__init__(self, sys=self.sys, backend=backend, n_frames=n_frames)
+
+
 def _reacher_reward(state: State):
     return state.metrics["reward_dist"]
 
@@ -66,7 +76,7 @@ BRAX_TASKS: dict[str, BraxTask] = {
     ),
     "pusher": BraxTask(pusher.Pusher, reward_fn=_pusher_reward, description="7-DoF arm pushing a puck"),
     "reacher": BraxTask(reacher.Reacher, reward_fn=_reacher_reward, description="2-DoF arm reaching"),
-    "swimmer": BraxTask(swimmer.Swimmer, NO_CTRL_COST, description="3-link swimmer"),
+    "swimmer": BraxTask(MJXSwimmer, NO_CTRL_COST, description="3-link swimmer"),
     "walker2d": BraxTask(walker2d.Walker2d, NO_CTRL_COST, description="planar walking"),
 }
 

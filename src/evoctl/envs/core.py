@@ -9,6 +9,7 @@ per-env code. The control cost is removed where each task is built (brax_tasks.p
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import jax
@@ -140,6 +141,11 @@ class EvoEnv(Wrapper):
         self.options = options
         self._reward_fn = reward_fn
         self.joints = actuated_joints(self.mj_model, options.kp, options.dampratio)
+
+    @functools.cached_property
+    def observation_size(self) -> int:
+        # Brax's own property runs `reset` eagerly (seconds to minutes of op-by-op MJX); tracing is enough.
+        return int(jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
     @property
     def mj_model(self) -> mujoco.MjModel:

@@ -35,6 +35,7 @@ def _cheetah_with_hurdle() -> mujoco.MjModel:
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=HURDLE_HALF_SIZE,
         contype=1,
+        density=0.0,  # massless: the model's settotalmass must not move mass from the cheetah to the hurdle
         conaffinity=1,
         rgba=[0.8, 0.2, 0.2, 1],
     )

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The paper's Table 3 protocol as one sweep: envs x methods x 3 training seeds at budget=paper, then
+# `evoctl eval` with 128 episodes per trained policy (SPEC §6). Normalized scores land in <out>/eval.
+#
+#   scripts/reproduce_table3.sh                                   # everything (a GPU job: see the cost below)
+#   scripts/reproduce_table3.sh --envs ant,safety_reacher --methods mlp,pd,torque
+#   scripts/reproduce_table3.sh --budget small --envs reacher1d   # the same protocol on a CPU, in minutes
+#
+# Cost on one GPU: each run is one `evoctl train` job; see docs/performance.md for the measured wall-clock of
+# a paper-scale run (the paper reports about an hour per run on an H100). 14 envs x 10 methods x 3 seeds is
+# 420 runs: pick subsets, or spread the sweep over a cluster with hydra/launcher=slurm_gpu (docs/scaling.md).
+set -euo pipefail
+
+envs="ant,halfcheetah,hopper,humanoid,humanoidstandup,inverted_pendulum,inverted_double_pendulum,pusher,reacher,swimmer,walker2d,reacher1d,safety_reacher,safety_halfcheetah"
+methods="mlp,mlp_joint,mlp_error,mlp_target,pd,pd_delta,pd_velocity,pd_kp,torque,torque_500hz"
+seeds="0,1,2"
+budget="paper"
+episodes=128
+out="table3/$(date +%Y-%m-%d_%H-%M-%S)"
+extra=()
+
+while (($#)); do
+  case "$1" in
+    --envs) envs="$2"; shift 2 ;;
+    --methods) methods="$2"; shift 2 ;;
+    --seeds) seeds="$2"; shift 2 ;;
+    --budget) budget="$2"; shift 2 ;;
+    --episodes) episodes="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    *) extra+=("$1"); shift ;;  # passed to evoctl train as Hydra overrides
+  esac
+done
+
+EVOCTL=${EVOCTL:-evoctl}
+$EVOCTL train -m "env=$envs" "lowlevel=$methods" "seed=$seeds" "budget=$budget" \
+  "hydra.sweep.dir=$out/runs" "${extra[@]}"
+$EVOCTL eval "runs=$out/runs" "episodes=$episodes" "out=$out/eval"
+cat "$out/eval/table.md"

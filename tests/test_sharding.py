@@ -1,0 +1,296 @@
+"""Data parallelism (`evoctl.sharding`): the mesh and its checks in this one-device process; then, in a
+subprocess with 4 simulated CPU devices, a budget=smoke EvoControl run whose env batch and PGPE population are
+split 4 ways, compared with the one-device run, and its checkpoints restored and resumed on one device."""
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from evoctl import checkpoint, sharding
+from evoctl.algos.pgpe import PGPEConfig
+from evoctl.algos.ppo import PPOConfig
+from evoctl.config import BudgetConfig, EnvConfig, TrainConfig
+from evoctl.train import Trainer
+
+FOUR_DEVICES = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+# A 4-device run's PPO sums its losses, gradients and normalizer statistics per device, then across them:
+# another order of float32 additions than on one device, so agreement is to rounding, grown over the run's
+# 8 PPO updates and 4 PGPE generations through the physics (measured: 4e-6 relative at most, see below).
+RTOL = 1e-4
+# PGPE alone, from the same PPO state, only changes how many individuals one device evaluates per vmap;
+# each individual's arithmetic is the same ops but XLA:CPU vectorizes a batch of 2 and one of 8 differently
+# (measured: 1e-7 relative).
+PGPE_RTOL = 1e-6
+
+
+def smoke_config(devices=None, pop_size=8):
+    """budget=smoke on reacher1d (conf/budget/smoke.yaml), pop_size 8 so that 4 devices get 2 rows each."""
+    return TrainConfig(
+        env=EnvConfig(name="reacher1d"),
+        ppo=PPOConfig(num_envs=16, num_steps=8, num_minibatches=2, update_epochs=2, hidden_sizes=(32, 32)),
+        pgpe=PGPEConfig(pop_size=pop_size, rollouts=2, generations=2),
+        budget=BudgetConfig(name="smoke", hl_steps=1024, sections=2, ppo_chunks=1, eval_episodes=4),
+        devices=devices,
+    )
+
+
+def test_the_default_mesh_is_every_local_device_on_one_batch_axis():
+    mesh = sharding.make_mesh()
+    assert mesh.axis_names == ("batch",) and mesh.size == jax.local_device_count()
+    assert sharding.make_mesh(1).size == 1
+
+
+def test_more_devices_than_the_process_has_fail_with_the_count_and_the_cpu_hint():
+    too_many = jax.local_device_count() + 1
+    with pytest.raises(ValueError, match=f"devices={too_many}, but this process has") as err:
+        sharding.make_mesh(too_many)
+    assert f"--xla_force_host_platform_device_count={too_many}" in str(err.value)
+
+
+@pytest.mark.parametrize("devices", [0, -2, True, "2", 1.5])
+def test_devices_must_be_a_positive_int(devices):
+    with pytest.raises(ValueError, match="devices must be a positive int or null"):
+        smoke_config(devices=devices)
+
+
+def test_batch_sizes_the_device_count_does_not_divide_are_named():
+    with pytest.raises(ValueError) as err:
+        smoke_config(devices=3)
+    assert "ppo.num_envs=16 and pgpe.pop_size=8 must be divisible by the device count 3" in str(err.value)
+    with pytest.raises(ValueError, match=r"^pgpe.pop_size=6 must be divisible by the device count 4"):
+        smoke_config(devices=4, pop_size=6)
+    assert smoke_config(devices=8).devices == 8  # a saved 8-device config still loads on this 1-device host
+
+
+def test_the_cli_rejects_an_indivisible_device_count_before_any_work(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "evoctl", "train", "budget=smoke", "env=reacher1d", "devices=3"],
+        cwd=tmp_path,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode != 0
+    assert "ppo.num_envs=16 and pgpe.pop_size=4 must be divisible by the device count 3" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_distributed_start_is_a_no_op_outside_a_multi_task_slurm_step(monkeypatch):
+    monkeypatch.delenv("SLURM_JOB_ID", raising=False)
+    monkeypatch.setenv("SLURM_NTASKS", "4")
+    assert sharding.initialize_distributed() is False  # SLURM_NTASKS without a Slurm job: not Slurm
+    monkeypatch.setenv("SLURM_JOB_ID", "123")
+    monkeypatch.setenv("SLURM_NTASKS", "1")
+    assert sharding.initialize_distributed() is False
+    monkeypatch.setenv("SLURM_NTASKS", "2")
+    # this process's backend is up already (the test imported evoctl): joining late must say how to launch
+    with pytest.raises(RuntimeError, match="hydra/launcher=slurm_gpu"):
+        sharding.initialize_distributed()
+
+
+FOUR_DEVICE_RUN = """
+    import json, sys
+    from pathlib import Path
+    import jax, jax.numpy as jnp, numpy as np
+    from evoctl import checkpoint, sharding
+    from evoctl.algos import pgpe
+    from evoctl.algos.ppo import PPO
+    from evoctl.train import Trainer, run_training
+    sys.path.insert(0, {tests!r})
+    from test_sharding import smoke_config
+
+    run_dir = Path({run_dir!r})
+    report = {{"local_devices": jax.local_device_count()}}
+    try:
+        sharding.make_train_mesh(smoke_config(pop_size=6))
+    except ValueError as err:
+        report["indivisible_error"] = str(err)
+
+    # What XLA's partitioner made of the population and fitness inside pgpe_phase's fitness function, and of
+    # the env batch after every PPO chunk, recorded during the real run.
+    inside, after_chunks = [], []
+    constrain_batch, train_chunk = sharding.constrain_batch, PPO.train_chunk
+
+    def recording_constrain_batch(tree, mesh):
+        tree = constrain_batch(tree, mesh)
+        record = lambda shape: lambda s: inside.append(
+            {{"shape": list(shape), "devices": len(s.device_set), "shard_shape": list(s.shard_shape(shape))}}
+        )
+        jax.tree.map(lambda x: jax.debug.inspect_array_sharding(x, callback=record(x.shape)), tree)
+        return tree
+
+    def recording_train_chunk(self, state, num_updates):
+        state, metrics = train_chunk(self, state, num_updates)
+        after_chunks.append(sharding.describe_sharding(state.env_state.obs))
+        return state, metrics
+
+    sharding.constrain_batch, PPO.train_chunk = recording_constrain_batch, recording_train_chunk
+    cfg = smoke_config(devices=4)
+    run_training(cfg, run_dir)
+    sharding.constrain_batch, PPO.train_chunk = constrain_batch, train_chunk
+    report["inside_pgpe_phase"], report["env_batch_after_chunks"] = inside, after_chunks
+
+    trainer = Trainer(cfg)
+    template = sharding.place_train_state(trainer.init(jax.random.PRNGKey(1)), trainer.mesh)
+    state, _ = checkpoint.restore(run_dir, 1, template)
+    report["restored"] = {{
+        "obs": sharding.describe_sharding(state.ppo.env_state.obs),
+        "ll_params": sharding.describe_sharding(jax.tree.leaves(state.ppo.env_state.ll_params)[0]),
+        "pgpe_center": sharding.describe_sharding(state.pgpe.center),
+    }}
+    _, population, _ = pgpe.ask(cfg.pgpe, state.pgpe)
+    report["population"] = sharding.describe_sharding(
+        jax.jit(sharding.constrain_batch, static_argnums=1)(population, trainer.mesh)
+    )
+
+    # PGPE alone, from the same restored state, on 4 devices and on one.
+    alpha = jnp.float32(0.0)
+    one = Trainer(smoke_config(devices=1))
+    report["pgpe_only"] = {{}}
+    for n, t in ((4, trainer), (1, one)):
+        placed = sharding.place_train_state(state, t.mesh)
+        center, metrics = t.pgpe_phase(placed.pgpe, placed.ppo, alpha)
+        report["pgpe_only"][n] = {{
+            "center": np.asarray(center.center).tolist(),
+            "fitness": np.asarray(metrics["train/pgpe/mean_fitness"]).tolist(),
+        }}
+    print("REPORT " + json.dumps(report))
+"""
+
+
+def read_rows(run_dir):
+    with (run_dir / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def numeric(rows, phase, column):
+    return np.array([float(r[column]) for r in rows if r["phase"] == phase])
+
+
+@pytest.fixture(scope="module")
+def four_and_one(tmp_path_factory):
+    """A 4-device smoke run (in-process in a subprocess, instrumented) and the same run on one device
+    (through the CLI), same seed."""
+    root = tmp_path_factory.mktemp("sharded")
+    run4, run1 = root / "four", root / "one"
+    script = FOUR_DEVICE_RUN.format(tests=os.path.dirname(__file__), run_dir=str(run4))
+    four = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(script)],
+        env={**os.environ, "JAX_PLATFORMS": "cpu", **FOUR_DEVICES},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    env_one = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    one = subprocess.run(
+        [sys.executable, "-m", "evoctl", "train", "budget=smoke", "env=reacher1d", "pgpe.pop_size=8"]
+        + [f"hydra.run.dir={run1}"],
+        cwd=root,
+        env={**env_one, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    out, err = four.communicate(timeout=900)
+    assert four.returncode == 0, err[-4000:]
+    assert one.returncode == 0, one.stderr[-4000:]
+    report = json.loads(next(line for line in out.splitlines() if line.startswith("REPORT "))[7:])
+    return root, run4, run1, report
+
+
+@pytest.mark.slow
+def test_the_four_device_run_splits_the_population_and_the_env_batch(four_and_one):
+    _, _, _, report = four_and_one
+    assert report["local_devices"] == 4
+    assert report["indivisible_error"].startswith("pgpe.pop_size=6 must be divisible by the device count 4")
+    # inside pgpe_phase's fitness: population [8, num_params] and fitness [8], 2 rows on each of 4 devices
+    population, fitness = report["inside_pgpe_phase"]
+    assert population["devices"] == 4 and population["shard_shape"] == [2, population["shape"][1]]
+    assert fitness == {"shape": [8], "devices": 4, "shard_shape": [2]}
+    assert report["population"]["devices"] == 4 and report["population"]["spec"] == "PartitionSpec('batch',)"
+    assert [s[0] for s in report["population"]["shard_shapes"]] == [2, 2, 2, 2]
+    # the env batch (16 envs) stays split after every PPO chunk: 4 envs a device
+    assert len(report["env_batch_after_chunks"]) == 2
+    for obs in report["env_batch_after_chunks"]:
+        assert obs["devices"] == 4 and not obs["replicated"] and obs["shard_shapes"] == [[4, 7]] * 4
+    restored = report["restored"]
+    assert restored["obs"]["shard_shapes"] == [[4, 7]] * 4
+    assert restored["ll_params"]["replicated"] and restored["ll_params"]["devices"] == 4
+    assert restored["pgpe_center"]["replicated"] and restored["pgpe_center"]["devices"] == 4
+
+
+@pytest.mark.slow
+def test_the_four_device_run_equals_the_one_device_run_to_rounding(four_and_one):
+    _, run4, run1, report = four_and_one
+    configs = [checkpoint.restore(run, 2)[1]["config"] for run in (run4, run1)]
+    assert configs[0].pop("devices") == 4 and configs[1].pop("devices") is None
+    assert configs[0] == configs[1]  # the CLI's budget=smoke is smoke_config()
+    rows4, rows1 = read_rows(run4), read_rows(run1)
+    assert [(r["phase"], r["section"]) for r in rows4] == [(r["phase"], r["section"]) for r in rows1]
+    for phase, column in [
+        ("ppo", "train/return"),
+        ("ppo", "train/ppo/value_loss"),
+        ("pgpe", "train/pgpe/mean_fitness"),
+        ("pgpe", "train/pgpe/max_fitness"),
+        ("pgpe", "train/pgpe/center_norm"),
+        ("pgpe", "train/pgpe/mean_stdev"),
+    ]:
+        np.testing.assert_allclose(numeric(rows4, phase, column), numeric(rows1, phase, column), rtol=RTOL)
+    leaves4, leaves1 = checkpoint.restore_leaves(run4, 2), checkpoint.restore_leaves(run1, 2)
+    assert leaves4.keys() == leaves1.keys()
+    for key in leaves4:
+        np.testing.assert_allclose(leaves4[key], leaves1[key], rtol=RTOL, atol=1e-5, err_msg=key)
+    summary4, summary1 = (json.loads((r / "summary.json").read_text()) for r in (run4, run1))
+    assert summary4["sim_steps"] == summary1["sim_steps"]
+    np.testing.assert_allclose(summary4["eval/return"], summary1["eval/return"], rtol=RTOL)
+    # PGPE alone from the same state: the same fitness but for XLA's vectorization of 2 rows against 8
+    only4, only1 = report["pgpe_only"]["4"], report["pgpe_only"]["1"]
+    np.testing.assert_allclose(only4["fitness"], only1["fitness"], rtol=PGPE_RTOL)
+    np.testing.assert_allclose(only4["center"], only1["center"], rtol=PGPE_RTOL, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_a_four_device_checkpoint_restores_and_resumes_on_one_device(four_and_one):
+    root, run4, run1, _ = four_and_one
+    # restore here, in this one-device process: with a concrete template, and an abstract one (evaluate.py)
+    trainer = Trainer(smoke_config())
+    assert trainer.mesh.size == 1
+    template = sharding.place_train_state(trainer.init(jax.random.PRNGKey(1)), trainer.mesh)
+    saved = checkpoint.restore_leaves(run4, 2)
+    for tmpl in (template, jax.eval_shape(trainer.init, jax.random.PRNGKey(1))):
+        state, meta = checkpoint.restore(run4, 2, tmpl)
+        assert meta["config"]["devices"] == 4
+        restored = checkpoint._to_saveable(state)
+        assert restored.keys() == saved.keys()
+        for key, leaf in restored.items():
+            assert len(leaf.sharding.device_set) == 1, key
+            np.testing.assert_array_equal(np.asarray(leaf), saved[key], err_msg=key)
+
+    # resume the 4-device run's section-1 checkpoint on one device: section 2 matches the one-device run's
+    resumed = root / "resumed"
+    shutil.copytree(run4, resumed, ignore=shutil.ignore_patterns("tb"))
+    shutil.rmtree(resumed / "checkpoints" / "2")
+    (resumed / "summary.json").unlink()
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    result = subprocess.run(
+        [sys.executable, "-m", "evoctl", "train", f"resume={resumed}"],
+        cwd=root,
+        env={**env, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert "over 1 device (cpu)" in result.stderr + result.stdout
+    leaves_resumed, leaves1 = checkpoint.restore_leaves(resumed, 2), checkpoint.restore_leaves(run1, 2)
+    for key in leaves1:
+        np.testing.assert_allclose(leaves_resumed[key], leaves1[key], rtol=RTOL, atol=1e-5, err_msg=key)
