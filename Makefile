@@ -14,8 +14,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+DEMO_STAMP := $(shell date +%Y%m%d-%H%M%S)
+DEMO_DIR ?= runs/demo-$(DEMO_STAMP)
+
+# reacher1d with EvoControl (mlp) and two baselines at budget=small on the CPU, then the normalized-score table
 demo: $(STAMP)
-	$(BIN)/evoctl envs
+	$(BIN)/evoctl train -m env=reacher1d lowlevel=mlp,pd,torque budget=small hydra.sweep.dir=$(DEMO_DIR)
+	$(BIN)/evoctl eval runs=$(DEMO_DIR) episodes=64 out=$(DEMO_DIR)/eval
 
 test: $(STAMP)
 	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q

@@ -48,6 +48,20 @@ def test_an_episode_is_exactly_1000_simulator_steps(env, controller):
     assert np.isfinite(result["return"]).all() and (result["return"] < 0).all()
 
 
+def test_task_termination_ends_the_bilevel_episode_early():
+    # inverted_pendulum falls under a constant torque; its Brax step returns Python floats (reward)
+    env = make_env("inverted_pendulum")
+    bilevel = BiLevelEnv(env, make_controller("torque", env))
+    policy = lambda obs: jnp.ones(1)
+    result = jax.jit(lambda keys: rollout_returns(bilevel, policy, {}, jnp.float32(1.0), keys))(
+        jax.random.split(jax.random.PRNGKey(1), 2)
+    )
+    assert (result["length"] < 1000).all() and (result["length"] > 0).all()
+    np.testing.assert_allclose(
+        result["return"], result["length"].astype(np.float32)
+    )  # reward 1 per step alive
+
+
 def test_nan_physics_is_reset_counted_and_does_not_poison_the_batch(env):
     vec = VecBiLevelEnv(BiLevelEnv(env, make_controller("pd", env)), num_envs=4)
     state = jax.jit(vec.reset)(jax.random.PRNGKey(0))

@@ -6,6 +6,7 @@ import csv
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import textwrap
@@ -22,12 +23,13 @@ from evoctl.train import Trainer
 
 FOUR_DEVICES = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
 # A 4-device run's PPO sums its losses, gradients and normalizer statistics per device, then across them:
-# another order of float32 additions than on one device, so agreement is to rounding, grown over the run's
-# 8 PPO updates and 4 PGPE generations through the physics (measured: 4e-6 relative at most, see below).
-RTOL = 1e-4
-# PGPE alone, from the same PPO state, only changes how many individuals one device evaluates per vmap;
-# each individual's arithmetic is the same ops but XLA:CPU vectorizes a batch of 2 and one of 8 differently
-# (measured: 1e-7 relative).
+# another order of float32 additions than on one device, so the runs agree to rounding, which the physics
+# and PGPE carry on through the run's 8 PPO updates and 4 PGPE generations. Measured (budget=smoke, pop 8):
+# metrics 1.7e-7 relative at most (PGPE fitness), checkpoint leaves 5e-6 absolute (1/15 of the bound below).
+RTOL = 1e-5
+LEAF_RTOL, LEAF_ATOL = 1e-4, 1e-5
+# PGPE alone, from the same PPO state: each individual's arithmetic is the same, but XLA:CPU vectorizes the
+# 2 rows a device gets and the 8 of one device differently. Measured: 1.2e-7 relative.
 PGPE_RTOL = 1e-6
 
 
@@ -167,6 +169,23 @@ FOUR_DEVICE_RUN = """
 """
 
 
+def assert_close_checkpoints(run_a, run_b, step=2):
+    """Float leaves equal to rounding; integer leaves (PRNG keys, counters) exactly."""
+    leaves_a, leaves_b = checkpoint.restore_leaves(run_a, step), checkpoint.restore_leaves(run_b, step)
+    assert leaves_a.keys() == leaves_b.keys()
+    for key, leaf in leaves_a.items():
+        if np.issubdtype(leaf.dtype, np.floating):
+            np.testing.assert_allclose(leaf, leaves_b[key], rtol=LEAF_RTOL, atol=LEAF_ATOL, err_msg=key)
+        else:
+            np.testing.assert_array_equal(leaf, leaves_b[key], err_msg=key)
+
+
+def report_of(stdout):
+    """The JSON a subprocess script printed on its `REPORT ` line."""
+    line = next(line for line in stdout.splitlines() if line.startswith("REPORT "))
+    return json.loads(line.removeprefix("REPORT "))
+
+
 def read_rows(run_dir):
     with (run_dir / "metrics.csv").open() as f:
         return list(csv.DictReader(f))
@@ -203,7 +222,8 @@ def four_and_one(tmp_path_factory):
     out, err = four.communicate(timeout=900)
     assert four.returncode == 0, err[-4000:]
     assert one.returncode == 0, one.stderr[-4000:]
-    report = json.loads(next(line for line in out.splitlines() if line.startswith("REPORT "))[7:])
+    report = report_of(out)
+    (root / "report.json").write_text(json.dumps(report, indent=1))
     return root, run4, run1, report
 
 
@@ -216,7 +236,7 @@ def test_the_four_device_run_splits_the_population_and_the_env_batch(four_and_on
     population, fitness = report["inside_pgpe_phase"]
     assert population["devices"] == 4 and population["shard_shape"] == [2, population["shape"][1]]
     assert fitness == {"shape": [8], "devices": 4, "shard_shape": [2]}
-    assert report["population"]["devices"] == 4 and report["population"]["spec"] == "PartitionSpec('batch',)"
+    assert report["population"]["devices"] == 4 and report["population"]["spec"] == "P('batch',)"
     assert [s[0] for s in report["population"]["shard_shapes"]] == [2, 2, 2, 2]
     # the env batch (16 envs) stays split after every PPO chunk: 4 envs a device
     assert len(report["env_batch_after_chunks"]) == 2
@@ -245,10 +265,7 @@ def test_the_four_device_run_equals_the_one_device_run_to_rounding(four_and_one)
         ("pgpe", "train/pgpe/mean_stdev"),
     ]:
         np.testing.assert_allclose(numeric(rows4, phase, column), numeric(rows1, phase, column), rtol=RTOL)
-    leaves4, leaves1 = checkpoint.restore_leaves(run4, 2), checkpoint.restore_leaves(run1, 2)
-    assert leaves4.keys() == leaves1.keys()
-    for key in leaves4:
-        np.testing.assert_allclose(leaves4[key], leaves1[key], rtol=RTOL, atol=1e-5, err_msg=key)
+    assert_close_checkpoints(run4, run1)
     summary4, summary1 = (json.loads((r / "summary.json").read_text()) for r in (run4, run1))
     assert summary4["sim_steps"] == summary1["sim_steps"]
     np.testing.assert_allclose(summary4["eval/return"], summary1["eval/return"], rtol=RTOL)
@@ -272,8 +289,12 @@ def test_a_four_device_checkpoint_restores_and_resumes_on_one_device(four_and_on
         restored = checkpoint._to_saveable(state)
         assert restored.keys() == saved.keys()
         for key, leaf in restored.items():
-            assert len(leaf.sharding.device_set) == 1, key
             np.testing.assert_array_equal(np.asarray(leaf), saved[key], err_msg=key)
+    state, _ = checkpoint.restore(run4, 2, template)
+    assert all(
+        leaf.sharding == template_leaf.sharding
+        for leaf, template_leaf in zip(jax.tree.leaves(state), jax.tree.leaves(template), strict=True)
+    )
 
     # resume the 4-device run's section-1 checkpoint on one device: section 2 matches the one-device run's
     resumed = root / "resumed"
@@ -291,6 +312,74 @@ def test_a_four_device_checkpoint_restores_and_resumes_on_one_device(four_and_on
     )
     assert result.returncode == 0, result.stderr[-4000:]
     assert "over 1 device (cpu)" in result.stderr + result.stdout
-    leaves_resumed, leaves1 = checkpoint.restore_leaves(resumed, 2), checkpoint.restore_leaves(run1, 2)
-    for key in leaves1:
-        np.testing.assert_allclose(leaves_resumed[key], leaves1[key], rtol=RTOL, atol=1e-5, err_msg=key)
+    assert_close_checkpoints(resumed, run1)
+
+
+TWO_PROCESS_TASK = """
+    import json, sys
+    import jax, jax.numpy as jnp, numpy as np
+    from evoctl import sharding
+    joined = sharding.initialize_distributed()
+    # MJX's put_model, which brax's mjcf.load_model calls without a device, takes jax.devices()[0]: process
+    # 0's device in every process. Until evoctl's env loaders pass this process's device, do it for them.
+    import brax.io.mjcf
+    put_model = brax.io.mjcf.mjx.put_model
+    brax.io.mjcf.mjx.put_model = lambda m, **kw: put_model(m, device=jax.local_devices()[0], **kw)
+    sys.path.insert(0, {tests!r})
+    from test_sharding import smoke_config
+    from evoctl.train import Trainer
+
+    trainer = Trainer(smoke_config())
+    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(0)), trainer.mesh)
+    _, metrics = trainer.pgpe_phase(state.pgpe, state.ppo, jnp.float32(0.5))
+    ppo_state, _ = trainer.ppo.train_chunk(state.ppo, 1)
+    print("REPORT " + json.dumps({{
+        "joined": joined, "processes": jax.process_count(), "mesh": trainer.mesh.size,
+        "fitness": np.asarray(metrics["train/pgpe/mean_fitness"]).tolist(),
+        "env_batch": sharding.describe_sharding(ppo_state.env_state.obs),
+    }}))
+"""
+
+
+@pytest.mark.slow
+def test_two_slurm_tasks_join_one_mesh_and_evaluate_one_population(tmp_path):
+    """Two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one job step."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        coordinator = f"127.0.0.1:{s.getsockname()[1]}"
+    script = textwrap.dedent(TWO_PROCESS_TASK.format(tests=os.path.dirname(__file__)))
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")}
+    tasks = [
+        subprocess.Popen(
+            [sys.executable, "-c", script],
+            env={
+                **env,
+                "JAX_PLATFORMS": "cpu",
+                "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+                **{"SLURM_JOB_ID": "4242", "SLURM_STEP_NODELIST": "localhost", "SLURM_NTASKS": "2"},
+                **{"SLURM_PROCID": str(i), "SLURM_LOCALID": str(i)},
+                # loopback only; else JAX takes the step's first node and binds on every address
+                **{"JAX_COORDINATOR_ADDRESS": coordinator, "JAX_COORDINATOR_BIND_ADDRESS": coordinator},
+            },
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    outputs = [task.communicate(timeout=600) for task in tasks]
+    for task, (_, err) in zip(tasks, outputs, strict=True):
+        assert task.returncode == 0, err[-4000:]
+    reports = [report_of(out) for out, _ in outputs]
+    for report in reports:
+        assert report["joined"] and report["processes"] == 2 and report["mesh"] == 4
+        # 16 envs over 4 devices of 2 processes: each process holds 2 shards of 4
+        assert report["env_batch"]["devices"] == 4 and report["env_batch"]["shard_shapes"] == [[4, 7]] * 2
+    assert reports[0]["fitness"] == reports[1]["fitness"]
+    # the same generations in this one-device process
+    trainer = Trainer(smoke_config())
+    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(0)), trainer.mesh)
+    _, metrics = trainer.pgpe_phase(state.pgpe, state.ppo, np.float32(0.5))
+    np.testing.assert_allclose(
+        reports[0]["fitness"], np.asarray(metrics["train/pgpe/mean_fitness"]), rtol=PGPE_RTOL
+    )

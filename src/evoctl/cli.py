@@ -110,6 +110,7 @@ def _envs(argv: list[str]) -> None:
 def _eval(argv: list[str]) -> None:
     from evoctl.evaluate import main as eval_main
 
+    enable_compilation_cache()
     eval_main(argv)
 
 

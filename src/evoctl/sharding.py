@@ -10,8 +10,8 @@ the one-device run to rounding, not bitwise. Parameters, optimizer states, the l
 PGPE state are replicated. The PPO update itself is not written for the mesh: XLA's partitioner lays out
 its minibatch SGD (docs/scaling.md says what scales).
 
-Checkpoints hold global arrays (Orbax), so a run saved on N devices restores on any count: the restore
-template's shardings decide the layout.
+A checkpoint holds the state as host arrays (`to_host`), so a run saved on N devices restores on any count,
+with or without a template; a concrete template's shardings decide the restored layout.
 """
 
 from __future__ import annotations
@@ -130,6 +130,14 @@ def place_ppo_state(state: PPOState, mesh: Mesh) -> PPOState:
 def place_train_state(state: Any, mesh: Mesh) -> Any:
     """A `train.TrainState` laid out on the mesh: `place_ppo_state` for `.ppo`, the PGPE state replicated."""
     return state.replace(ppo=place_ppo_state(state.ppo, mesh), pgpe=replicate(state.pgpe, mesh))
+
+
+def to_host(state: Any) -> Any:
+    """numpy copies of `state`'s leaves, to checkpoint: Orbax records a jax.Array's devices, and refuses a
+    restore on other devices unless every leaf's target sharding is given (an abstract `jax.eval_shape`
+    template, or none at all, then fails). With several processes the leaves stay global jax.Arrays (no
+    process holds them whole); such checkpoints restore only through a template with shardings."""
+    return jax.device_get(state) if jax.process_count() == 1 else state
 
 
 def describe_sharding(x: jax.Array) -> dict[str, Any]:

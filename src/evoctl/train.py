@@ -281,13 +281,16 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
         start = checkpoint.latest_step(run_dir) or 0
     else:
+        if checkpoint.latest_step(run_dir) is not None:
+            raise SystemExit(f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
+                             f"resume={run_dir}, or choose another hydra.run.dir")
         OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
     record_environment(run_dir)
 
     trainer = Trainer(cfg)
     sections = cfg.budget.sections
-    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
+    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
     if start:
         state, meta = checkpoint.restore(run_dir, start, state)
@@ -393,7 +396,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 "config": to_dict(cfg),
                 "alpha_next": trainer.alpha((section + 1) / sections),
             }
-            ckpt.save(section + 1, state, meta)
+            ckpt.save(section + 1, sharding.to_host(state), meta)
             _fault_injection(section + 1)
             log.info(
                 "section %d/%d done: %d sim steps, %.0f s",

@@ -164,19 +164,30 @@ class EvoEnv(Wrapper):
         return self.joints.kp, self.joints.kd
 
     def reset(self, rng: jax.Array) -> State:
-        state = self.env.reset(rng)
+        state = _as_arrays(self.env.reset(rng))
         info = {**state.info, "steps": jnp.zeros((), jnp.int32), "truncation": jnp.zeros(())}
         return state.replace(info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         steps = state.info["steps"] + 1
-        state = self.env.step(state, action)
+        state = _as_arrays(self.env.step(state, action))
         if self._reward_fn is not None:
             state = state.replace(reward=self._reward_fn(state))
         timeout = (steps >= self.options.episode_sim_steps).astype(jnp.float32)
         task_done = state.done.astype(jnp.float32)
         info = {**state.info, "steps": steps, "truncation": timeout * (1.0 - task_done)}
         return state.replace(done=jnp.maximum(task_done, timeout), info=info)
+
+
+def _as_arrays(state: State) -> State:
+    """Brax tasks return some terms as Python floats (hopper's `reward_healthy`, inverted_pendulum's reward);
+    `lax.scan` carries and per-env selects need arrays of a fixed dtype."""
+    as_array = lambda x: jnp.asarray(x, jnp.float32) if isinstance(x, float | int) else x
+    return state.replace(
+        reward=as_array(state.reward),
+        done=as_array(state.done),
+        metrics=jax.tree.map(as_array, state.metrics),
+    )
 
 
 def retime(env: Env, sim_dt: float = SIM_DT) -> Env:
