@@ -1,17 +1,10 @@
 """The `evoctl` entry point: envs table, help, unknown commands."""
 
-import os
-import subprocess
-import sys
+from evoctl_cli import run_evoctl
 
 from evoctl.envs import env_names
 
-
-def evoctl(*args, timeout=300):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run(
-        [sys.executable, "-m", "evoctl", *args], capture_output=True, text=True, env=env, timeout=timeout
-    )
+evoctl = run_evoctl
 
 
 def test_envs_lists_every_env_with_sizes_and_gains():

@@ -137,8 +137,8 @@ def _compare_with_c(env, steps=100, seed=0):
 def test_mjx_matches_mujoco_c_for_100_steps(name):
     qpos_c, qpos_mjx = _compare_with_c(make_env(name))
     assert np.abs(qpos_c[-1] - qpos_c[0]).max() > 0.05  # the arm moved
-    # float32 MJX against float64 C: 1e-3 rad after 100 steps (measured: < 2e-5)
-    np.testing.assert_allclose(qpos_mjx, qpos_c, atol=1e-3)
+    # float32 MJX against float64 C after 100 steps; measured 2026-12-14: reacher1d 2e-8 rad, reacher 6e-7 rad
+    np.testing.assert_allclose(qpos_mjx, qpos_c, atol=1e-5)
 
 
 def _mujoco_kv_for_dampratio(spec: mujoco.MjSpec, gears: np.ndarray, kp: float) -> np.ndarray:

@@ -2,15 +2,13 @@
 plus its command line and run discovery in-process."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
 import pandas as pd
 import pytest
+from evoctl_cli import run_evoctl
 
 from evoctl import checkpoint, scores
 from evoctl.config import AnnealConfig, LowLevelConfig, TrainConfig
@@ -21,16 +19,7 @@ EPISODES = 8
 RUNS = ("reacher1d-mlp-seed0", "reacher1d-pd-seed0", "reacher1d-torque-seed0")
 
 
-def evoctl(*args, cwd, timeout=600):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    return subprocess.run(
-        [sys.executable, "-m", "evoctl", *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+evoctl = run_evoctl
 
 
 @pytest.fixture(scope="module")

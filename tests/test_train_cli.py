@@ -1,30 +1,19 @@
 """`evoctl train` end to end through real processes: smoke runs, multirun, bad input, SIGKILL and resume."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from evoctl_cli import run_evoctl
 
 from evoctl import checkpoint
 
 SMOKE = ["budget=smoke", "env=reacher1d"]
 
 
-def evoctl(*args, cwd, env_extra=None, timeout=600):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
-    return subprocess.run(
-        [sys.executable, "-m", "evoctl", *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+evoctl = run_evoctl
 
 
 def assert_same_checkpoint(run_a: Path, run_b: Path, step: int):

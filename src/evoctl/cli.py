@@ -42,8 +42,11 @@ def _train(argv: list[str]) -> None:
 
         enable_compilation_cache()
 
+        from evoctl.sharding import make_mesh
+
         try:
             train_cfg = to_train_config(cfg)
+            make_mesh(train_cfg.devices)  # more devices than this machine has: say so before any work
         except ValueError as err:
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
         run_training(train_cfg)

@@ -282,8 +282,10 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         start = checkpoint.latest_step(run_dir) or 0
     else:
         if checkpoint.latest_step(run_dir) is not None:
-            raise SystemExit(f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
-                             f"resume={run_dir}, or choose another hydra.run.dir")
+            raise SystemExit(
+                f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
+                f"resume={run_dir}, or choose another hydra.run.dir"
+            )
         OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
     record_environment(run_dir)
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
@@ -26,7 +27,7 @@ ASSETS = Path(__file__).parent / "assets"
 ARM_LENGTH = 0.2  # m, fingertip radius (reacher1d.xml)
 OBSTACLE_RADIUS = 0.12  # m from the hinge: on the arm's path
 OBSTACLE_ANGLE_MARGIN = 0.2  # rad kept free next to start and goal
-PARKED = jnp.array([0.0, 0.0, -10.0])  # where the obstacle waits in episodes without one
+PARKED = np.array([0.0, 0.0, -10.0])  # where the obstacle waits (numpy: importing must not start JAX)
 
 
 def _goal_point(goal_angle: jax.Array) -> jax.Array:
