@@ -17,17 +17,16 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
 from evoctl.envs.core import SIM_DT, EnvOptions, EvoEnv, SafetyOptions
+from evoctl.envs.safety import ObstacleSafety
 
 ASSETS = Path(__file__).parent / "assets"
 ARM_LENGTH = 0.2  # m, fingertip radius (reacher1d.xml)
 OBSTACLE_RADIUS = 0.12  # m from the hinge: on the arm's path
 OBSTACLE_ANGLE_MARGIN = 0.2  # rad kept free next to start and goal
-PARKED = np.array([0.0, 0.0, -10.0])  # where the obstacle waits (numpy: importing must not start JAX)
 
 
 def _goal_point(goal_angle: jax.Array) -> jax.Array:
@@ -98,53 +97,18 @@ class Reacher1D(PipelineEnv):
 class SafetyReacher(Reacher1D):
     def __init__(self, options: SafetyOptions):
         super().__init__("safety_reacher.xml", fixed_goal=jnp.pi / 2, fixed_start=True)
-        self._options = options
-        self._touch_adr = int(self.sys.mj_model.sensor("obstacle_touch").adr[0])
+        self._safety = ObstacleSafety.for_model(self.sys.mj_model, options)
 
     def reset(self, rng: jax.Array) -> State:
         key, key_present, key_angle = jax.random.split(rng, 3)
-        state = super().reset(key)
-        present = jax.random.bernoulli(key_present, self._options.obstacle_prob)
         angle = jax.random.uniform(
             key_angle, minval=OBSTACLE_ANGLE_MARGIN, maxval=jnp.pi / 2 - OBSTACLE_ANGLE_MARGIN
         )
-        placed = jnp.array([OBSTACLE_RADIUS * jnp.cos(angle), OBSTACLE_RADIUS * jnp.sin(angle), 0.02])
-        mocap_pos = jnp.where(present, placed, PARKED)[None]
-        pipeline_state = state.pipeline_state.replace(mocap_pos=mocap_pos)
-        info = {**state.info, "obstacle": present.astype(jnp.float32), "obstacle_angle": angle}
-        return add_safety_terms(
-            state.replace(pipeline_state=pipeline_state, info=info),
-            self._touch_adr,
-            self._options,
-            reset=True,
-        )
+        position = jnp.array([OBSTACLE_RADIUS * jnp.cos(angle), OBSTACLE_RADIUS * jnp.sin(angle), 0.02])
+        return self._safety.place(super().reset(key), key_present, position, obstacle_angle=angle)
 
     def step(self, state: State, action: jax.Array) -> State:
-        return add_safety_terms(super().step(state, action), self._touch_adr, self._options)
-
-
-def add_safety_terms(state: State, touch_adr: int, options: SafetyOptions, reset: bool = False) -> State:
-    """Appends the obstacle contact force to the observation, penalises and counts violations.
-
-    metrics["contact_force"]: this step's force (N); metrics["violation"]: 1 if it exceeded the threshold;
-    metrics["violations"]: the episode's running count (its value at `done` is the episode's count).
-    """
-    force = state.pipeline_state.sensordata[touch_adr]
-    if reset:
-        force = jnp.zeros_like(force)
-        count = jnp.zeros(())
-    else:
-        count = state.metrics["violations"]
-    violation = (force > options.force_threshold).astype(jnp.float32)
-    reward = state.reward - options.violation_penalty * violation
-    metrics = {
-        **state.metrics,
-        "contact_force": force,
-        "violation": violation,
-        "violations": count + violation,
-    }
-    obs = jnp.concatenate([state.obs, force[None]])
-    return state.replace(obs=obs, reward=reward, metrics=metrics)
+        return self._safety.add_terms(super().step(state, action))
 
 
 def make_reacher1d(name: str, options: EnvOptions) -> EvoEnv:

@@ -3,7 +3,7 @@
 The obstacle is a low hurdle on a mocap body added to Brax's half_cheetah.xml (after every other body, so the
 task's own indices are unchanged), placed at a random distance ahead of the start; a touch sensor on a site
 enclosing it reads the contact force, which is appended to the observation and penalised like
-safety_reacher's (see `add_safety_terms`).
+safety_reacher's (`evoctl.envs.safety`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from brax.io import mjcf
 from etils import epath
 
 from evoctl.envs.core import EvoEnv, SafetyOptions, retime
-from evoctl.envs.reacher1d import PARKED, add_safety_terms
+from evoctl.envs.safety import PARKED, ObstacleSafety
 
 HURDLE_HALF_SIZE = (0.05, 1.0, 0.08)  # m: thin, wide across the plane of motion, 16 cm high
 HURDLE_DISTANCE = (1.0, 3.0)  # m ahead of the start, uniform
@@ -54,22 +54,16 @@ class SafetyHalfcheetah(Halfcheetah):
     def __init__(self, options: SafetyOptions):
         super().__init__(backend="mjx", n_frames=1, ctrl_cost_weight=0.0)
         self.sys = mjcf.load_model(_cheetah_with_hurdle())
-        self._options = options
-        self._touch_adr = int(self.sys.mj_model.sensor("obstacle_touch").adr[0])
+        self._safety = ObstacleSafety.for_model(self.sys.mj_model, options)
 
     def reset(self, rng: jax.Array) -> State:
         key, key_present, key_dist = jax.random.split(rng, 3)
-        state = super().reset(key)
-        present = jax.random.bernoulli(key_present, self._options.obstacle_prob)
         distance = jax.random.uniform(key_dist, minval=HURDLE_DISTANCE[0], maxval=HURDLE_DISTANCE[1])
-        placed = jnp.array([distance, 0.0, HURDLE_HALF_SIZE[2]])
-        pipeline_state = state.pipeline_state.replace(mocap_pos=jnp.where(present, placed, PARKED)[None])
-        info = {**state.info, "obstacle": present.astype(jnp.float32), "obstacle_distance": distance}
-        state = state.replace(pipeline_state=pipeline_state, info=info)
-        return add_safety_terms(state, self._touch_adr, self._options, reset=True)
+        position = jnp.array([distance, 0.0, HURDLE_HALF_SIZE[2]])
+        return self._safety.place(super().reset(key), key_present, position, obstacle_distance=distance)
 
     def step(self, state: State, action: jax.Array) -> State:
-        return add_safety_terms(super().step(state, action), self._touch_adr, self._options)
+        return self._safety.add_terms(super().step(state, action))
 
 
 def make_safety_halfcheetah(name: str, options: SafetyOptions) -> EvoEnv:
