@@ -100,7 +100,14 @@ def test_multirun_of_two_seeds_writes_two_runs_with_checkpoints(tmp_path):
     for name in runs:
         run = sweep / name
         assert checkpoint.complete_steps(run) == [1, 2]
-        for artefact in ("config.yaml", "metrics.csv", "versions.json", "summary.json", "train.log"):
+        for artefact in (
+            "config.yaml",
+            "metrics.csv",
+            "versions.json",
+            "summary.json",
+            "train.log",
+            "curves.png",
+        ):
             assert (run / artefact).is_file(), artefact
         assert list((run / "tb").glob("events.out.tfevents.*"))
         versions = json.loads((run / "versions.json").read_text())

@@ -34,6 +34,7 @@ from evoctl.config import TrainConfig, to_dict, to_train_config
 from evoctl.controllers import make_controller
 from evoctl.envs import make_env
 from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
+from evoctl.plots import plot_learning_curves
 from evoctl.progress import ProgressReporter
 
 log = logging.getLogger("evoctl.train")
@@ -430,6 +431,9 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         **counters,
     }
     checkpoint.write_json(run_dir / "summary.json", summary)
+    plot_learning_curves(
+        run_dir / "metrics.csv", run_dir / "curves.png", f"{cfg.env.name} / {cfg.lowlevel.name}"
+    )
     log.info(
         "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
         summary["eval/return"],
