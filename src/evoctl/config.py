@@ -151,7 +151,6 @@ def _mirror(cls: type, name: str | None = None) -> type:
             mirror = _MIRRORS[typ]
             fields.append((f.name, mirror, dataclasses.field(default_factory=mirror)))
         else:
-            typ = tuple[int, ...] if typ == tuple[int, ...] else typ
             fields.append((f.name, typ, dataclasses.field(default=f.default)))
     return dataclasses.make_dataclass(name or f"{cls.__name__}Schema", fields)
 
