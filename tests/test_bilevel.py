@@ -74,3 +74,46 @@ def test_nan_physics_is_reset_counted_and_does_not_poison_the_batch(env):
     assert float(state.nan_resets) == 1.0 and float(state.reward[2]) == 0.0
     assert np.isfinite(np.asarray(state.obs)).all() and np.isfinite(np.asarray(state.reward)).all()
     assert float(state.info["truncation"][2]) == 0.0  # a NaN is a termination: no bootstrapping from it
+
+
+def test_past_the_episode_end_what_callers_read_stays_frozen():
+    # inverted_pendulum falls within a few high-level steps under a constant full torque
+    env = make_env("inverted_pendulum")
+    bilevel = BiLevelEnv(env, make_controller("torque", env))
+    step = jax.jit(lambda sim: bilevel.hl_step(sim, jnp.ones(1), {}, jnp.float32(1.0)))
+    sim = env.reset(jax.random.PRNGKey(3))
+    for _ in range(20):
+        sim, _ = step(sim)
+        if float(sim.done):
+            break
+    assert float(sim.done) == 1.0
+    after, reward = step(sim)
+    assert float(reward) == 0.0 and float(after.done) == 1.0
+    np.testing.assert_array_equal(after.obs, sim.obs)
+    assert int(after.info["steps"]) == int(sim.info["steps"]) < 1000
+    for name in sim.metrics:
+        np.testing.assert_array_equal(after.metrics[name], sim.metrics[name])
+
+
+def test_auto_reset_restarts_only_the_envs_that_ended():
+    env = make_env("inverted_pendulum")
+    vec = VecBiLevelEnv(BiLevelEnv(env, make_controller("torque", env)), num_envs=4)
+    # two envs push hard (they fall), two hold still (they stay up)
+    action = jnp.array([[1.0], [0.0], [1.0], [0.0]])
+    state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(vec.step)
+    state = step(state, action)
+    np.testing.assert_array_equal(state.done, 0.0)  # no env is done: the reset branch is skipped
+    np.testing.assert_array_equal(state.sim.info["steps"], 16)
+    while not float(state.done.sum()):
+        before = state
+        state = step(state, action)
+    done = np.asarray(state.done) > 0
+    assert done[[0, 2]].any() and not done[[1, 3]].any()
+    steps = np.asarray(state.sim.info["steps"])
+    np.testing.assert_array_equal(steps[done], 0)  # a fresh episode
+    np.testing.assert_array_equal(steps[~done], np.asarray(before.sim.info["steps"])[~done] + 16)
+    np.testing.assert_array_equal(np.asarray(state.episode_return)[done], 0.0)
+    assert (np.asarray(state.info["episode_return"])[done] > 0).all()
+    # PPO bootstraps from the obs at the end, not from the reset's
+    assert not np.allclose(np.asarray(state.info["final_obs"])[done], np.asarray(state.obs)[done])

@@ -3,8 +3,9 @@
 One high-level step holds the action a_k for `controller.substeps` simulator steps (G = 16; 1 for
 torque_500hz), one `lax.scan`, in which the low-level controller maps (a_k, the current reading) to a torque
 at 500 Hz. The high-level reward is the sum of the simulator-step rewards inside it [ours]. A simulator step
-after the episode's end (the 63rd high-level step covers only 8 of its 16) leaves the state as it is and adds
-no reward, so an episode is exactly `episode_sim_steps` simulator steps.
+after the episode's end (the 63rd high-level step covers only 8 of its 16) leaves what callers read (obs,
+done, metrics, info) as it was and adds no reward, so an episode is exactly `episode_sim_steps` simulator
+steps.
 """
 
 from __future__ import annotations
@@ -30,6 +31,24 @@ def select(mask: jax.Array, on_true: Any, on_false: Any) -> Any:
         return jnp.where(m, a, b)
 
     return jax.tree.map(pick, on_true, on_false)
+
+
+def freeze_after_end(alive: jax.Array, stepped: State, sim: State) -> State:
+    """`stepped` where the episode is still running; past its end, everything the caller reads (obs, reward,
+    done, metrics, info) stays as it was at the end, while the physics (`pipeline_state`) runs on unread.
+
+    Freezing the whole MJX state instead (a `select` of every `Data` field after every simulator step) moves
+    two full states through memory per step: on a GPU that costs as much as a large part of the step itself
+    (docs/performance.md). The physics past the end is never read: the auto-reset replaces it
+    (VecBiLevelEnv.step) and rollout_returns only reads the frozen fields.
+    """
+    frozen = select(
+        alive,
+        (stepped.obs, stepped.reward, stepped.done, stepped.metrics, stepped.info),
+        (sim.obs, sim.reward, sim.done, sim.metrics, sim.info),
+    )
+    obs, reward, done, metrics, info = frozen
+    return stepped.replace(obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +92,8 @@ class BiLevelEnv:
                 ll_params, ctrl_state, hl_action, self.reading(sim), alpha
             )
             stepped = self.env.step(sim, torque)
-            sim = select(alive > 0, stepped, sim)
-            reward = reward + alive * stepped.reward
+            sim = freeze_after_end(alive > 0, stepped, sim)
+            reward = reward + jnp.where(alive > 0, stepped.reward, 0.0)
             alive = alive * (1.0 - stepped.done)
             return (sim, ctrl_state, reward, alive), None
 
@@ -106,9 +125,12 @@ class VecState:
 
 
 def _is_nan_state(sim: State, reward: jax.Array) -> jax.Array:
+    """[N] where the obs, the reward or (for an episode still running) the physics is NaN. Past an episode's
+    end the physics runs on unread (`freeze_after_end`) and is replaced by the reset, so it is not checked."""
     pipeline = sim.pipeline_state
     bad = jnp.isnan(sim.obs).any(-1) | jnp.isnan(reward)
-    return bad | jnp.isnan(pipeline.q).any(-1) | jnp.isnan(pipeline.qd).any(-1)
+    physics = jnp.isnan(pipeline.q).any(-1) | jnp.isnan(pipeline.qd).any(-1)
+    return bad | (physics & (sim.done == 0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,8 +180,10 @@ class VecBiLevelEnv:
         violations = sim.metrics.get("violations", jnp.zeros(self.num_envs))
 
         keys, keys_reset = jnp.moveaxis(jax.vmap(jax.random.split)(state.keys), 1, 0)
-        fresh = jax.vmap(self.bilevel.env.reset)(keys_reset)
-        sim = select(done > 0, fresh, sim)
+        # The resets (a forward pass per env and a select of the whole state) run only on the high-level
+        # steps where some env is done: for tasks without early termination, one step in 63.
+        auto_reset = lambda sim: select(done > 0, jax.vmap(self.bilevel.env.reset)(keys_reset), sim)
+        sim = jax.lax.cond(jnp.any(done > 0), auto_reset, lambda sim: sim, sim)
         info = {
             "truncation": truncation,
             "final_obs": final_obs,
