@@ -106,6 +106,11 @@ def main() -> None:
     parser.add_argument(
         "--cache-dir", default=None, help="persistent XLA compilation cache (warm-compile runs)"
     )
+    parser.add_argument(
+        "--no-raw",
+        action="store_true",
+        help="skip the raw physics (an A/B of evoctl's phases on one machine)",
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny CPU run: reacher1d, batch 32, 2 updates")
     parser.add_argument("--out", default="bench", help="output prefix: <out>.json and <out>.md")
     args = parser.parse_args()
@@ -141,16 +146,16 @@ def main() -> None:
         "env": args.env,
         "lowlevel": args.lowlevel,
         "config": dataclasses.asdict(cfg),
-        "raw_pgpe_batch": raw_physics(env, pgpe_batch, episode, args.repeats),
-        "raw_ppo_batch": raw_physics(env, cfg.ppo.num_envs, ppo_steps, args.repeats),
+        "raw_pgpe_batch": None if args.no_raw else raw_physics(env, pgpe_batch, episode, args.repeats),
+        "raw_ppo_batch": None if args.no_raw else raw_physics(env, cfg.ppo.num_envs, ppo_steps, args.repeats),
         "pgpe_phase": pgpe_phase(trainer, state, args.repeats) if trainer.trainable else None,
         "ppo_phase": ppo_phase(trainer, state, args.ppo_updates, args.repeats),
     }
-    if result["pgpe_phase"]:
-        result["pgpe_ratio"] = (
-            result["pgpe_phase"]["sim_steps_per_s"] / result["raw_pgpe_batch"]["sim_steps_per_s"]
-        )
-    result["ppo_ratio"] = result["ppo_phase"]["sim_steps_per_s"] / result["raw_ppo_batch"]["sim_steps_per_s"]
+    for phase, raw in (("pgpe", "raw_pgpe_batch"), ("ppo", "raw_ppo_batch")):
+        if result[f"{phase}_phase"] and result[raw]:
+            result[f"{phase}_ratio"] = (
+                result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
+            )
     result["peak_memory_bytes"] = peak_memory_bytes()
 
     out = Path(args.out)
@@ -173,9 +178,10 @@ def main() -> None:
             lines.append(
                 f"| {what} | {row['batch']} | {row['sim_steps_per_s'] / 1e6:.3f} M | {row['compile_s']:.1f} |"
             )
-    if result["pgpe_phase"]:
-        lines.append(f"\nPGPE / raw: {result['pgpe_ratio']:.1%}")
-    lines.append(f"PPO / raw: {result['ppo_ratio']:.1%}")
+    lines.append("")
+    for phase in ("pgpe", "ppo"):
+        if f"{phase}_ratio" in result:
+            lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
     if result["peak_memory_bytes"]:
         lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")

@@ -1,0 +1,30 @@
+"""scripts/bench.py --smoke: the performance harness runs end to end on the CPU and reports every figure."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
+    out = tmp_path / "bench"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench.py"), "--smoke", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(out.with_suffix(".json").read_text())
+    assert result["env"] == "reacher1d"
+    for name in ("raw_pgpe_batch", "pgpe_phase", "raw_ppo_batch", "ppo_phase"):
+        assert result[name]["sim_steps_per_s"] > 0 and result[name]["compile_s"] > 0, name
+    assert result["pgpe_phase"]["batch"] == result["raw_pgpe_batch"]["batch"] == 32
+    assert 0 < result["pgpe_ratio"] and 0 < result["ppo_ratio"]
+    table = out.with_suffix(".md").read_text()
+    assert "PGPE / raw" in table and "PPO / raw" in table and "| PGPE phase | 32 |" in table
