@@ -82,3 +82,19 @@ def test_baselines_skip_the_pgpe_phase(tmp_path):
     with (tmp_path / "metrics.csv").open() as f:
         phases = {r["phase"] for r in csv.DictReader(f)}
     assert phases == {"ppo"} and summary["pgpe_sim_steps"] == 0 and summary["final_alpha"] == 1.0
+
+
+@pytest.mark.parametrize(
+    "lowlevel, budget, expected",
+    [
+        ("mlp", {"name": "paper"}, [3, 3, 3, 3]),  # 12 updates a section
+        ("torque_500hz", {"name": "paper"}, [65, 65, 65]),  # 195: equal chunks, one compilation
+        ("mlp", {"name": "t", "hl_steps": 8 * 10240 * 7, "ppo_chunks": 4}, [2, 2, 2, 1]),  # 7 is prime
+    ],
+)
+def test_ppo_chunks_are_equal_where_they_can_be(lowlevel, budget, expected):
+    cfg = TrainConfig(
+        env=EnvConfig(name="reacher1d"), lowlevel=LowLevelConfig(name=lowlevel), budget=BudgetConfig(**budget)
+    )
+    trainer = Trainer(cfg)
+    assert trainer.chunk_sizes == expected and sum(expected) == trainer.updates_per_section

@@ -129,9 +129,16 @@ class Trainer:
 
     @property
     def chunk_sizes(self) -> list[int]:
-        """The section's PPO updates split into at most `ppo_chunks` near-equal jitted chunks."""
-        n, chunks = self.updates_per_section, min(self.cfg.budget.ppo_chunks, self.updates_per_section)
-        return [n // chunks + (1 if i < n % chunks else 0) for i in range(chunks)]
+        """The section's PPO updates split into at most `ppo_chunks` jitted chunks between progress reports.
+
+        Equal chunks where a count of at least half of `ppo_chunks` divides the updates: a chunk's length is
+        static, so unequal chunks compile the PPO phase twice (torque_500hz's 195 gives 3 x 65, not 49 + 48).
+        """
+        n, most = self.updates_per_section, min(self.cfg.budget.ppo_chunks, self.updates_per_section)
+        for chunks in range(most, max(1, most // 2) - 1, -1):
+            if n % chunks == 0:
+                return [n // chunks] * chunks
+        return [n // most + (1 if i < n % most else 0) for i in range(most)]
 
     def alpha(self, progress: float) -> float:
         """The PD share; the baselines have no MLP and ignore it, and are run at 1."""
