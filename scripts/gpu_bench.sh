@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The GPU measurements of docs/performance.md in one device call, in priority order, each step bounded so the
+# call ends inside its limit with what it has (results under $OUT):
+#
+#   bash scripts/gpu_bench.sh                    # env ant; BUDGET_S=585 seconds in all
+#   ENV=humanoid BUDGET_S=400 bash scripts/gpu_bench.sh
+#   PYTHON=.venv/bin/python ENV=reacher1d BUDGET_S=150 JAX_PLATFORMS=cpu bash scripts/gpu_bench.sh   # a dry run here
+#   BASELINE_SRC=old/src bash scripts/gpu_bench.sh   # also an older tree's phases, for a before/after
+#
+# 1. scripts/bench.py (raw physics, PGPE and PPO phases, ratios, compile times, memory), persistent cache cold
+# 2. a paper-scale `evoctl train env=$ENV lowlevel=mlp` (wall_s in its summary.json), cache cold
+# 3. BASELINE_SRC's phases (bench.py --no-raw), when given
+# 4. the same training at seed 1: the persistent cache warm
+# 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+set -u
+OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
+mkdir -p "$OUT"
+if [ -d .whl ] && command -v nvidia-smi > /dev/null; then  # the device machine: the carried wheels (../shared/device/README.md)
+  python3 -m pip install -q --no-index --no-deps --no-compile --target .site .whl/*.whl || exit 1
+fi
+export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
+export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
+t0=$(date +%s)
+left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
+step() {  # step <name> <min seconds left> <command...>: runs it bounded by the time left, logs to $OUT/<name>.log
+  local name=$1 need=$2; shift 2
+  if [ "$(left)" -lt "$need" ]; then echo "$name: skipped, $(left) s left"; return; fi
+  timeout "$(left)" "$@" > "$OUT/$name.log" 2>&1
+  echo "$name: rc $? at $(($(date +%s) - t0)) s"
+}
+step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$OUT/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
+step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$OUT/runs/$ENV-mlp-seed0"
+if [ -n "${BASELINE_SRC:-}" ]; then
+  step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
+    "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$OUT/bench_${ENV}_baseline"
+fi
+step train_warm 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=1 hydra.run.dir="$OUT/runs/$ENV-mlp-seed1"
+step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
+  "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$OUT/bench_${ENV}_triton"
+cat "$OUT"/*.md 2>/dev/null
+grep -h '"wall_s"\|"eval/return"' "$OUT"/runs/*/summary.json 2>/dev/null
