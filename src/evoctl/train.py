@@ -135,7 +135,7 @@ class Trainer:
         static, so unequal chunks compile the PPO phase twice (torque_500hz's 195 gives 3 x 65, not 49 + 48).
         """
         n, most = self.updates_per_section, min(self.cfg.budget.ppo_chunks, self.updates_per_section)
-        for chunks in range(most, max(1, most // 2) - 1, -1):
+        for chunks in range(most, max(1, (most + 1) // 2) - 1, -1):
             if n % chunks == 0:
                 return [n // chunks] * chunks
         return [n // most + (1 if i < n % most else 0) for i in range(most)]

@@ -38,9 +38,10 @@ def freeze_after_end(alive: jax.Array, stepped: State, sim: State) -> State:
     done, metrics, info) stays as it was at the end, while the physics (`pipeline_state`) runs on unread.
 
     Freezing the whole MJX state instead (a `select` of every `Data` field after every simulator step) moves
-    two full states through memory per step: on a GPU that costs as much as a large part of the step itself
-    (docs/performance.md). The physics past the end is never read: the auto-reset replaces it
-    (VecBiLevelEnv.step) and rollout_returns only reads the frozen fields.
+    two full states through memory per step: for ant at 8192 envs ~280 MB, by arithmetic ~13% of the raw
+    step's time at an H100's bandwidth (docs/performance.md; unmeasured there). The physics past the end is
+    never read: the auto-reset replaces it (VecBiLevelEnv.step) and rollout_returns only reads the frozen
+    fields.
     """
     frozen = select(
         alive,
