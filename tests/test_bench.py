@@ -1,24 +1,13 @@
 """scripts/bench.py --smoke: the performance harness runs end to end on the CPU and reports every figure."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from evoctl_cli import SCRIPTS, run_python
 
 
 def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
     out = tmp_path / "bench"
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "bench.py"), "--smoke", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-    )
+    proc = run_python(str(SCRIPTS / "bench.py"), "--smoke", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(out.with_suffix(".json").read_text())
     assert result["env"] == "reacher1d"

@@ -103,7 +103,7 @@ def test_auto_reset_restarts_only_the_envs_that_ended():
     state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
     step = jax.jit(vec.step)
     state = step(state, action)
-    np.testing.assert_array_equal(state.done, 0.0)  # no env is done: the reset branch is skipped
+    np.testing.assert_array_equal(state.done, 0.0)  # no env done yet: every env simply goes on
     np.testing.assert_array_equal(state.sim.info["steps"], 16)
     while not float(state.done.sum()):
         before = state

@@ -31,7 +31,8 @@ import pandas as pd
 from evoctl import checkpoint, scores
 from evoctl.config import EnvConfig, TrainConfig, to_train_config
 from evoctl.envs import EvoEnv, make_env
-from evoctl.envs.bilevel import select
+from evoctl.envs.bilevel import freeze_after_end
+from evoctl.plots import plot_scores
 from evoctl.train import Trainer, TrainState
 
 log = logging.getLogger("evoctl.eval")
@@ -304,7 +305,7 @@ def make_random_rollout(env: EvoEnv):
     """keys [E, 2] -> {"return": [E], "violations": [E]}: per key one episode of `episode_sim_steps`
     simulator steps, each a uniformly random normalized torque [action_size] in [-1, 1]. The start state is
     `env.reset(key)`, as in `rollout_returns`, so the reference meets the trained policies' start states;
-    after a termination the state is held and adds no reward, as in the bi-level step."""
+    after a termination what is read is held and adds no reward, like the bi-level step (freeze_after_end)."""
     steps, size = env.episode_sim_steps, env.action_size
 
     def episode(key):
@@ -313,10 +314,9 @@ def make_random_rollout(env: EvoEnv):
 
         def sim_step(carry, torque):
             sim, total, alive = carry
-            # Brax's healthy-reward tasks (hopper...) put a Python float in `metrics` when traced
-            stepped = jax.tree.map(jnp.asarray, env.step(sim, torque))
-            sim = select(alive > 0, stepped, sim)
-            return (sim, total + alive * stepped.reward, alive * (1.0 - stepped.done)), None
+            stepped, live = env.step(sim, torque), alive > 0
+            total = total + jnp.where(live, stepped.reward, 0.0)
+            return (freeze_after_end(live, stepped, sim), total, alive * (1.0 - stepped.done)), None
 
         (sim, total, _), _ = jax.lax.scan(sim_step, (sim, jnp.zeros(()), 1.0 - sim.done), torques)
         return {"return": total, "violations": sim.metrics.get("violations", jnp.zeros(()))}
@@ -365,36 +365,6 @@ def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) 
             )
         progress.update(task, advance=1, status=name)
     return references
-
-
-def plot_scores(summary: pd.DataFrame, path: Path) -> None:
-    """scores.png: grouped bars of the normalized score per env and method with their 95% CIs."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    methods = scores.method_order(summary["method"])
-    envs = sorted(summary["env"].unique())
-    width = 0.8 / len(methods)
-    fig = Figure(figsize=(max(6.0, 0.6 * len(envs) * len(methods) + 2.0), 4.5))
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    for i, method in enumerate(methods):
-        rows = summary[summary["method"] == method].set_index("env").reindex(envs)
-        x = np.arange(len(envs)) + (i - (len(methods) - 1) / 2) * width
-        score = rows["normalized_score"].to_numpy(np.float64)
-        err = np.nan_to_num(
-            np.stack([score - rows["score_ci_low"].to_numpy(np.float64), rows["score_ci_high"] - score]),
-            nan=0.0,
-        )
-        ax.bar(x, np.nan_to_num(score), width, yerr=err, capsize=2, label=method)
-    ax.axhline(0.0, color="black", linewidth=0.8)
-    ax.axhline(100.0, color="gray", linewidth=0.8, linestyle="--")
-    ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if len(envs) > 4 else 0, ha="right")
-    ax.set_ylabel("normalized score R (95% CI)")
-    ax.set_title("0 = random torques, 100 = best non-EvoControl method")
-    ax.legend(fontsize="small", ncols=min(len(methods), 4))
-    fig.tight_layout()
-    fig.savefig(path, dpi=120, metadata={"Software": None})
 
 
 @contextlib.contextmanager

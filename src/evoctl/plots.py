@@ -1,22 +1,34 @@
-"""Learning curves of a run from its metrics.csv: return (PPO) and fitness (PGPE) against simulator steps."""
+"""The PNGs evoctl writes: a run's learning curves (curves.png) and an evaluation's scores (scores.png).
+
+Figures are drawn on matplotlib's Agg canvas directly, without pyplot: no global backend switch, no figure
+registry to leak into a notebook or a long sweep.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+
+from evoctl import scores
+
+
+def _figure(figsize: tuple[float, float]):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots()
 
 
 def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """curves.png: PPO episode return and PGPE fitness against simulator steps, from a run's metrics.csv."""
     metrics = pd.read_csv(metrics_csv)
     ppo = metrics[(metrics["phase"] == "ppo") & metrics["train/return"].notna()]
     pgpe = metrics[metrics["phase"] == "pgpe"]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = _figure((7, 4))
     ax.plot(ppo["sim_steps"], ppo["train/return"], ".-", label="PPO: episode return (sampled actions)")
     if len(pgpe):
         ax.plot(pgpe["sim_steps"], pgpe["train/pgpe/mean_fitness"], "x", label="PGPE: mean fitness")
@@ -28,4 +40,28 @@ def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
-    plt.close(fig)
+
+
+def plot_scores(summary: pd.DataFrame, path: Path) -> None:
+    """scores.png: grouped bars of the normalized score per env and method with their 95% CIs."""
+    methods = scores.method_order(summary["method"])
+    envs = sorted(summary["env"].unique())
+    width = 0.8 / len(methods)
+    fig, ax = _figure((max(6.0, 0.6 * len(envs) * len(methods) + 2.0), 4.5))
+    for i, method in enumerate(methods):
+        rows = summary[summary["method"] == method].set_index("env").reindex(envs)
+        x = np.arange(len(envs)) + (i - (len(methods) - 1) / 2) * width
+        score = rows["normalized_score"].to_numpy(np.float64)
+        err = np.nan_to_num(
+            np.stack([score - rows["score_ci_low"].to_numpy(np.float64), rows["score_ci_high"] - score]),
+            nan=0.0,
+        )
+        ax.bar(x, np.nan_to_num(score), width, yerr=err, capsize=2, label=method)
+    ax.axhline(0.0, color="black", linewidth=0.8)
+    ax.axhline(100.0, color="gray", linewidth=0.8, linestyle="--")
+    ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if len(envs) > 4 else 0, ha="right")
+    ax.set_ylabel("normalized score R (95% CI)")
+    ax.set_title("0 = random torques, 100 = best non-EvoControl method")
+    ax.legend(fontsize="small", ncols=min(len(methods), 4))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, metadata={"Software": None})

@@ -92,9 +92,9 @@ class BiLevelEnv:
             torque, ctrl_state = self.controller.apply(
                 ll_params, ctrl_state, hl_action, self.reading(sim), alpha
             )
-            stepped = self.env.step(sim, torque)
-            sim = freeze_after_end(alive > 0, stepped, sim)
-            reward = reward + jnp.where(alive > 0, stepped.reward, 0.0)
+            stepped, live = self.env.step(sim, torque), alive > 0
+            sim = freeze_after_end(live, stepped, sim)
+            reward = reward + jnp.where(live, stepped.reward, 0.0)
             alive = alive * (1.0 - stepped.done)
             return (sim, ctrl_state, reward, alive), None
 
