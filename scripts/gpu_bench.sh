@@ -12,15 +12,19 @@
 # 3. BASELINE_SRC's phases (bench.py --no-raw), when given
 # 4. the same training at seed 1: the persistent cache warm
 # 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+#
+# Everything is written under WORK (a scratch folder); $OUT gets a few files, since the device machine returns at
+# most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less its checkpoints.
 set -u
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
-mkdir -p "$OUT"
+FINAL=$OUT; OUT=${WORK:-$(mktemp -d)}
+mkdir -p "$OUT" "$FINAL"
 if [ -d .whl ] && command -v nvidia-smi > /dev/null; then  # the device machine: the carried wheels (../shared/device/README.md)
   python3 -m pip install -q --no-index --no-deps --no-compile --target .site .whl/*.whl || exit 1
 fi
 export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
+{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; } > "$OUT/gpu.txt" 2>&1
 t0=$(date +%s)
 left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
 step() {  # step <name> <min seconds left> <command...>: runs it bounded by the time left, logs to $OUT/<name>.log
@@ -40,3 +44,6 @@ step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
   "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$OUT/bench_${ENV}_triton"
 cat "$OUT"/*.md 2>/dev/null
 grep -h '"wall_s"\|"eval/return"' "$OUT"/runs/*/summary.json 2>/dev/null
+cat "$OUT"/gpu.txt; cp "$OUT"/bench_*.md "$OUT"/bench_*.json "$FINAL"/ 2>/dev/null
+tar czf "$FINAL/gpu_bench.tgz" --exclude=checkpoints -C "$OUT" .
+ls "$FINAL"

@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Paper-scale results in one bounded device call (issue 6, docs/results.md): every env x method at one seed,
+# then the next seed, while the time lasts, then `evoctl eval` (128 episodes per policy) over what finished.
+#
+#   bash scripts/gpu_results.sh                                   # ant,safety_reacher x mlp,pd,torque, seeds 0 1 2
+#   ENVS="ant" METHODS="mlp torque" SEEDS="0" BUDGET_S=500 bash scripts/gpu_results.sh
+#   PYTHON=.venv/bin/python ENVS=reacher1d METHODS="mlp pd" SEEDS=0 TRAIN_ARGS=budget=smoke EPISODES=16 \
+#     JAX_PLATFORMS=cpu bash scripts/gpu_results.sh                # a dry run on a CPU
+#
+# A run that would start with less than RUN_S seconds left is not started; one stopped at the deadline keeps its
+# latest checkpoint, which eval scores as unfinished (its checkpoint_step says so). The eval's time is reserved
+# (EVAL_S). $OUT gets table.md, summary.csv, episodes.csv, scores.png and results.tgz (every log and run
+# directory less its checkpoints): the device machine returns at most 8 files.
+set -u
+OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
+ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
+RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-90}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}
+FINAL=$OUT; W=${WORK:-$(mktemp -d)}
+mkdir -p "$FINAL" "$W/runs"
+if [ -d .whl ] && command -v nvidia-smi > /dev/null; then  # the device machine: the carried wheels
+  python3 -m pip install -q --no-index --no-deps --no-compile --target .site .whl/*.whl || exit 1
+fi
+export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
+export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
+{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; } > "$W/gpu.txt" 2>&1
+t0=$(date +%s)
+left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
+for seed in $SEEDS; do
+  for env in $ENVS; do
+    for method in $METHODS; do
+      name=$env-$method-seed$seed
+      avail=$(($(left) - EVAL_S))
+      if [ "$avail" -lt "$RUN_S" ]; then echo "$name: not started, $(left) s left"; continue; fi
+      # shellcheck disable=SC2086  # TRAIN_ARGS: Hydra overrides, one word each
+      timeout "$avail" "$PY" -m evoctl train env="$env" lowlevel="$method" seed="$seed" $TRAIN_ARGS \
+        hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1
+      echo "$name: rc $? at $(($(date +%s) - t0)) s"
+    done
+  done
+done
+timeout "$(left)" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" > "$W/eval.log" 2>&1
+echo "eval: rc $? at $(($(date +%s) - t0)) s"
+cat "$W/gpu.txt" "$W/eval/table.md" 2>/dev/null
+grep -h '"wall_s"' "$W"/runs/*/summary.json 2>/dev/null
+cp "$W"/eval/table.md "$W"/eval/summary.csv "$W"/eval/episodes.csv "$W"/eval/scores.png "$FINAL"/ 2>/dev/null
+tar czf "$FINAL/results.tgz" --exclude=checkpoints -C "$W" .
+ls "$FINAL"
