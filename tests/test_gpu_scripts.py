@@ -1,0 +1,50 @@
+"""scripts/gpu_results.sh, dry-run on the CPU: the device call it is written for has no second chance.
+
+What must hold there: runs train, eval scores what finished, and $OUT holds at most 8 files (all the device
+machine returns), the logs and run directories packed without their checkpoints.
+"""
+
+import subprocess
+import sys
+import tarfile
+
+from evoctl_cli import SCRIPTS
+
+
+def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
+    out = tmp_path / "out"
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "HOME": str(tmp_path),
+        "JAX_PLATFORMS": "cpu",
+        "PYTHON": sys.executable,
+        "OUT": str(out),
+        "WORK": str(tmp_path / "work"),
+        "EVOCTL_COMPILATION_CACHE": str(tmp_path / "xla"),
+        "ENVS": "reacher1d",
+        "METHODS": "torque",
+        "SEEDS": "0",
+        "TRAIN_ARGS": "budget=smoke",
+        "EPISODES": "4",
+        "RUN_S": "5",
+        "EVAL_S": "200",
+        "BUDGET_S": "500",
+    }
+    proc = subprocess.run(
+        ["bash", str(SCRIPTS / "gpu_results.sh")],
+        cwd=SCRIPTS.parent,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "reacher1d-torque-seed0: rc 0" in proc.stdout and "eval: rc 0" in proc.stdout, proc.stdout
+    returned = sorted(p.name for p in out.iterdir())
+    assert returned == ["episodes.csv", "results.tgz", "scores.png", "summary.csv", "table.md"]
+    assert "| reacher1d |" in (out / "table.md").read_text()
+    with tarfile.open(out / "results.tgz") as tgz:
+        names = tgz.getnames()
+    assert "./runs/reacher1d-torque-seed0/summary.json" in names
+    assert "./reacher1d-torque-seed0.log" in names and "./eval.log" in names
+    assert not any("checkpoints" in name for name in names)
