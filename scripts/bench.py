@@ -124,7 +124,7 @@ def main() -> None:
     from evoctl.algos.pgpe import PGPEConfig
     from evoctl.algos.ppo import PPOConfig
     from evoctl.config import BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
-    from evoctl.train import Trainer
+    from evoctl.train import Trainer, environment_info
 
     cfg = TrainConfig(
         env=EnvConfig(name=args.env),
@@ -143,6 +143,7 @@ def main() -> None:
         "device": str(jax.devices()[0]),
         "device_kind": jax.devices()[0].device_kind,
         "jax": jax.__version__,
+        "environment": environment_info(),
         "env": args.env,
         "lowlevel": args.lowlevel,
         "config": dataclasses.asdict(cfg),

@@ -11,6 +11,8 @@ def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(out.with_suffix(".json").read_text())
     assert result["env"] == "reacher1d"
+    assert result["environment"]["packages"]["jax"] == result["jax"]
+    assert result["environment"]["packages"]["mujoco-mjx"]
     for name in ("raw_pgpe_batch", "pgpe_phase", "raw_ppo_batch", "ppo_phase"):
         assert result[name]["sim_steps_per_s"] > 0 and result[name]["compile_s"] > 0, name
     assert result["pgpe_phase"]["batch"] == result["raw_pgpe_batch"]["batch"] == 32

@@ -187,8 +187,8 @@ class Trainer:
         return c.pgpe.pop_size * c.pgpe.rollouts * c.env.episode_sim_steps * c.pgpe.generations
 
 
-def record_environment(run_dir: Path) -> None:
-    """versions.json: package versions, git commit, devices."""
+def environment_info() -> dict:
+    """Package versions, git commit of evoctl's source (None outside a checkout), devices."""
     versions = {}
     for name in VERSIONED_PACKAGES:
         try:
@@ -213,13 +213,17 @@ def record_environment(run_dir: Path) -> None:
         )
     except (OSError, subprocess.SubprocessError):
         commit, dirty = None, None
-    info = {
+    return {
         "packages": versions,
         "git_commit": commit,
         "git_dirty": dirty,
         "devices": [str(d) for d in jax.devices()],
     }
-    checkpoint.write_json(run_dir / "versions.json", info)
+
+
+def record_environment(run_dir: Path) -> None:
+    """versions.json: `environment_info()`."""
+    checkpoint.write_json(run_dir / "versions.json", environment_info())
 
 
 class MetricsLog:
