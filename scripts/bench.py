@@ -7,7 +7,9 @@ For one env, in one process: (a) the raw physics rate (the env's own step under 
 scan over an episode) at the PGPE and PPO batch sizes; (b) evoctl's PGPE phase (ask, the bi-level rollout of
 every individual with the MLP low level and the frozen high level, tell) and PPO phase (rollouts + updates)
 at the same batches; (c) the ratios (b)/(a); (d) compile times (cold, or warm with the persistent cache of
---cache-dir); (e) peak device memory. Writes JSON and a Markdown table (--out).
+--cache-dir); (e) peak device memory. Also the PPO phase's rollouts alone (the same policy and env steps,
+no GAE or SGD), so the table says how much of the PPO phase is learning rather than physics. Writes JSON and a
+Markdown table (--out).
 """
 
 from __future__ import annotations
@@ -63,6 +65,32 @@ def pgpe_phase(trainer, state, repeats: int) -> dict:
     return {
         "batch": cfg.pgpe.pop_size * cfg.pgpe.rollouts,
         "generations": cfg.pgpe.generations,
+        "sim_steps_per_s": sim_steps / min(times),
+        "compile_s": compile_s,
+    }
+
+
+def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
+    """The PPO phase's rollouts alone: `updates` rollouts of the current policy, no GAE, SGD or normalizer."""
+    cfg = trainer.cfg
+    ppo = trainer.ppo
+
+    @jax.jit
+    def rollouts(ppo_state):
+        def body(env_state, key):
+            env_state, traj = ppo.rollout(ppo_state.replace(env_state=env_state), key)
+            return env_state, traj.reward.sum()
+
+        return jax.lax.scan(body, ppo_state.env_state, jax.random.split(ppo_state.key, updates))
+
+    t0 = time.perf_counter()
+    compiled = rollouts.lower(state.ppo).compile()
+    compile_s = time.perf_counter() - t0
+    times = [_timed(compiled, state.ppo)[1] for _ in range(repeats + 1)][1:]
+    sim_steps = updates * cfg.ppo.batch_size * trainer.bilevel.substeps
+    return {
+        "batch": cfg.ppo.num_envs,
+        "updates": updates,
         "sim_steps_per_s": sim_steps / min(times),
         "compile_s": compile_s,
     }
@@ -150,8 +178,14 @@ def main() -> None:
         "raw_pgpe_batch": None if args.no_raw else raw_physics(env, pgpe_batch, episode, args.repeats),
         "raw_ppo_batch": None if args.no_raw else raw_physics(env, cfg.ppo.num_envs, ppo_steps, args.repeats),
         "pgpe_phase": pgpe_phase(trainer, state, args.repeats) if trainer.trainable else None,
+        # Before ppo_phase: train_chunk donates state.ppo.
+        "ppo_rollouts": ppo_rollouts(trainer, state, args.ppo_updates, args.repeats),
         "ppo_phase": ppo_phase(trainer, state, args.ppo_updates, args.repeats),
     }
+    # The share of the PPO phase's time that its rollouts take (the rest: GAE, SGD, normalizer).
+    result["ppo_rollout_share"] = (
+        result["ppo_phase"]["sim_steps_per_s"] / result["ppo_rollouts"]["sim_steps_per_s"]
+    )
     for phase, raw in (("pgpe", "raw_pgpe_batch"), ("ppo", "raw_ppo_batch")):
         if result[f"{phase}_phase"] and result[raw]:
             result[f"{phase}_ratio"] = (
@@ -165,6 +199,7 @@ def main() -> None:
         ("raw physics", result["raw_pgpe_batch"]),
         ("PGPE phase", result["pgpe_phase"]),
         ("raw physics", result["raw_ppo_batch"]),
+        ("PPO rollouts alone", result["ppo_rollouts"]),
         ("PPO phase", result["ppo_phase"]),
     ]
     lines = [
@@ -183,6 +218,7 @@ def main() -> None:
     for phase in ("pgpe", "ppo"):
         if f"{phase}_ratio" in result:
             lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
+    lines.append(f"PPO phase time in its rollouts: {result['ppo_rollout_share']:.1%} (the rest: GAE, SGD)")
     if result["peak_memory_bytes"]:
         lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")

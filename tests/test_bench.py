@@ -13,9 +13,12 @@ def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
     assert result["env"] == "reacher1d"
     assert result["environment"]["packages"]["jax"] == result["jax"]
     assert result["environment"]["packages"]["mujoco-mjx"]
-    for name in ("raw_pgpe_batch", "pgpe_phase", "raw_ppo_batch", "ppo_phase"):
+    for name in ("raw_pgpe_batch", "pgpe_phase", "raw_ppo_batch", "ppo_rollouts", "ppo_phase"):
         assert result[name]["sim_steps_per_s"] > 0 and result[name]["compile_s"] > 0, name
     assert result["pgpe_phase"]["batch"] == result["raw_pgpe_batch"]["batch"] == 32
     assert 0 < result["pgpe_ratio"] and 0 < result["ppo_ratio"]
+    # The rollouts are part of the PPO phase, so they take a share of its time (with timing noise around 1).
+    assert 0 < result["ppo_rollout_share"] < 1.5
     table = out.with_suffix(".md").read_text()
     assert "PGPE / raw" in table and "PPO / raw" in table and "| PGPE phase | 32 |" in table
+    assert "| PPO rollouts alone | 32 |" in table

@@ -244,7 +244,7 @@ class PPO:
         """One PPO iteration: rollout, GAE, SGD epochs, normalizer. Pure: jit it, or use train_chunk."""
         cfg = self.cfg
         key, key_rollout, key_sgd = jax.random.split(state.key, 3)
-        env_state, traj = self._rollout(state, key_rollout)
+        env_state, traj = self.rollout(state, key_rollout)
         batch = self._make_batch(state, traj, env_state.obs)
         state, sgd_metrics = self._learn(state, batch, key_sgd)
         normalizer = state.normalizer
@@ -277,7 +277,7 @@ class PPO:
         """obs: [..., obs_size] -> value [...]."""
         return self.network.apply(params, self._normalize(normalizer, obs), method=ActorCritic.value)
 
-    def _rollout(self, state: PPOState, key: jax.Array) -> tuple[EnvState, Transition]:
+    def rollout(self, state: PPOState, key: jax.Array) -> tuple[EnvState, Transition]:
         """num_steps steps of the current policy -> (last env_state, trajectory [num_steps, num_envs])."""
 
         def rollout_step(env_state, key_step):
