@@ -16,6 +16,7 @@
 # Everything is written under WORK (a scratch folder); $OUT gets a few files, since the device machine returns at
 # most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less its checkpoints.
 set -u
+t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 FINAL=$OUT; OUT=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$FINAL"
@@ -25,7 +26,6 @@ fi
 export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; } > "$OUT/gpu.txt" 2>&1
-t0=$(date +%s)
 left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
 step() {  # step <name> <min seconds left> <command...>: runs it bounded by the time left, logs to $OUT/<name>.log
   local name=$1 need=$2; shift 2

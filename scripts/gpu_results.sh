@@ -12,6 +12,7 @@
 # (EVAL_S). $OUT gets table.md, summary.csv, episodes.csv, scores.png and results.tgz (every log and run
 # directory less its checkpoints): the device machine returns at most 8 files.
 set -u
+t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
 RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-90}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}
@@ -23,7 +24,6 @@ fi
 export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; } > "$W/gpu.txt" 2>&1
-t0=$(date +%s)
 left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
 for seed in $SEEDS; do
   for env in $ENVS; do
@@ -38,7 +38,8 @@ for seed in $SEEDS; do
     done
   done
 done
-timeout "$(left)" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" > "$W/eval.log" 2>&1
+eval_s=$(left); [ "$eval_s" -ge 1 ] || eval_s=1  # timeout 0 would mean none
+timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" > "$W/eval.log" 2>&1
 echo "eval: rc $? at $(($(date +%s) - t0)) s"
 cat "$W/gpu.txt" "$W/eval/table.md" 2>/dev/null
 grep -h '"wall_s"' "$W"/runs/*/summary.json 2>/dev/null
