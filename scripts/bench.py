@@ -31,6 +31,11 @@ def _timed(fn, *args):
     return out, time.perf_counter() - t0
 
 
+def _best_time(compiled, *args, repeats: int) -> float:
+    """Seconds of the fastest of `repeats` calls of compiled(*args), after one warm-up call."""
+    return min([_timed(compiled, *args)[1] for _ in range(repeats + 1)][1:])
+
+
 def raw_physics(env, batch: int, steps: int, repeats: int) -> dict:
     """Simulator steps/s of env.step alone: a jitted scan of `steps` random-action steps over `batch` envs."""
 
@@ -56,16 +61,15 @@ def raw_physics(env, batch: int, steps: int, repeats: int) -> dict:
 
 def pgpe_phase(trainer, state, repeats: int) -> dict:
     cfg = trainer.cfg
-    alpha = jnp.float32(0.5)
+    args = (state.pgpe, state.ppo, jnp.float32(0.5))
     t0 = time.perf_counter()
-    compiled = type(trainer).pgpe_phase.lower(trainer, state.pgpe, state.ppo, alpha).compile()
+    compiled = type(trainer).pgpe_phase.lower(trainer, *args).compile()
     compile_s = time.perf_counter() - t0
-    times = [_timed(compiled, state.pgpe, state.ppo, alpha)[1] for _ in range(repeats + 1)][1:]
-    sim_steps = trainer.pgpe_sim_steps_per_section()
+    best_s = _best_time(compiled, *args, repeats=repeats)
     return {
         "batch": cfg.pgpe.pop_size * cfg.pgpe.rollouts,
         "generations": cfg.pgpe.generations,
-        "sim_steps_per_s": sim_steps / min(times),
+        "sim_steps_per_s": trainer.pgpe_sim_steps_per_section() / best_s,
         "compile_s": compile_s,
     }
 
@@ -86,12 +90,11 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
     t0 = time.perf_counter()
     compiled = rollouts.lower(state.ppo).compile()
     compile_s = time.perf_counter() - t0
-    times = [_timed(compiled, state.ppo)[1] for _ in range(repeats + 1)][1:]
-    sim_steps = updates * cfg.ppo.batch_size * trainer.bilevel.substeps
+    best_s = _best_time(compiled, state.ppo, repeats=repeats)
     return {
         "batch": cfg.ppo.num_envs,
         "updates": updates,
-        "sim_steps_per_s": sim_steps / min(times),
+        "sim_steps_per_s": updates * cfg.ppo.batch_size * trainer.bilevel.substeps / best_s,
         "compile_s": compile_s,
     }
 

@@ -13,37 +13,32 @@
 # 4. the same training at seed 1: the persistent cache warm
 # 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
 #
-# Everything is written under WORK (a scratch folder); $OUT gets a few files, since the device machine returns at
-# most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less its checkpoints.
+# Everything is written under W (WORK, or a fresh scratch folder); $OUT gets a few files, since the device
+# machine returns at most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less
+# its checkpoints.
 set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
-FINAL=$OUT; OUT=${WORK:-$(mktemp -d)}
-mkdir -p "$OUT" "$FINAL"
-if [ -d .whl ] && command -v nvidia-smi > /dev/null; then  # the device machine: the carried wheels (../shared/device/README.md)
-  python3 -m pip install -q --no-index --no-deps --no-compile --target .site .whl/*.whl || exit 1
-fi
-export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
-export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
-{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; } > "$OUT/gpu.txt" 2>&1
-left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
-step() {  # step <name> <min seconds left> <command...>: runs it bounded by the time left, logs to $OUT/<name>.log
+W=${WORK:-$(mktemp -d)}
+mkdir -p "$OUT" "$W"
+source "$(dirname "$0")/gpu_common.sh"
+step() {  # step <name> <min seconds left> <command...>: runs it bounded by the time left, logs to $W/<name>.log
   local name=$1 need=$2; shift 2
   if [ "$(left)" -lt "$need" ]; then echo "$name: skipped, $(left) s left"; return; fi
-  timeout "$(left)" "$@" > "$OUT/$name.log" 2>&1
+  timeout "$(left)" "$@" > "$W/$name.log" 2>&1
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
 }
-step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$OUT/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
-step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$OUT/runs/$ENV-mlp-seed0"
+step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
+step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
 if [ -n "${BASELINE_SRC:-}" ]; then
   step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
-    "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$OUT/bench_${ENV}_baseline"
+    "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
 fi
-step train_warm 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=1 hydra.run.dir="$OUT/runs/$ENV-mlp-seed1"
+step train_warm 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
 step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
-  "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$OUT/bench_${ENV}_triton"
-cat "$OUT"/*.md 2>/dev/null
-grep -h '"wall_s"\|"eval/return"' "$OUT"/runs/*/summary.json 2>/dev/null
-cat "$OUT"/gpu.txt; cp "$OUT"/bench_*.md "$OUT"/bench_*.json "$FINAL"/ 2>/dev/null
-tar czf "$FINAL/gpu_bench.tgz" --exclude=checkpoints -C "$OUT" .
-ls "$FINAL"
+  "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
+cat "$W"/*.md 2>/dev/null
+grep -h '"wall_s"\|"eval/return"' "$W"/runs/*/summary.json 2>/dev/null
+cat "$W"/gpu.txt; cp "$W"/bench_*.md "$W"/bench_*.json "$OUT"/ 2>/dev/null
+tar czf "$OUT/gpu_bench.tgz" --exclude=checkpoints -C "$W" .
+ls "$OUT"

@@ -16,15 +16,9 @@ t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
 RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-90}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}
-FINAL=$OUT; W=${WORK:-$(mktemp -d)}
-mkdir -p "$FINAL" "$W/runs"
-if [ -d .whl ] && command -v nvidia-smi > /dev/null; then  # the device machine: the carried wheels
-  python3 -m pip install -q --no-index --no-deps --no-compile --target .site .whl/*.whl || exit 1
-fi
-export PYTHONPATH=$PWD/src:$PWD/.site${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
-export EVOCTL_COMPILATION_CACHE=${EVOCTL_COMPILATION_CACHE:-/tmp/evoctl_xla_cache}
-{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; } > "$W/gpu.txt" 2>&1
-left() { echo $((BUDGET_S - ($(date +%s) - t0))); }
+W=${WORK:-$(mktemp -d)}
+mkdir -p "$OUT" "$W/runs"
+source "$(dirname "$0")/gpu_common.sh"
 for seed in $SEEDS; do
   for env in $ENVS; do
     for method in $METHODS; do
@@ -43,6 +37,6 @@ timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="
 echo "eval: rc $? at $(($(date +%s) - t0)) s"
 cat "$W/gpu.txt" "$W/eval/table.md" 2>/dev/null
 grep -h '"wall_s"' "$W"/runs/*/summary.json 2>/dev/null
-cp "$W"/eval/table.md "$W"/eval/summary.csv "$W"/eval/episodes.csv "$W"/eval/scores.png "$FINAL"/ 2>/dev/null
-tar czf "$FINAL/results.tgz" --exclude=checkpoints -C "$W" .
-ls "$FINAL"
+cp "$W"/eval/table.md "$W"/eval/summary.csv "$W"/eval/episodes.csv "$W"/eval/scores.png "$OUT"/ 2>/dev/null
+tar czf "$OUT/results.tgz" --exclude=checkpoints -C "$W" .
+ls "$OUT"
