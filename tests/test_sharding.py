@@ -320,11 +320,6 @@ TWO_PROCESS_TASK = """
     import jax, jax.numpy as jnp, numpy as np
     from evoctl import sharding
     joined = sharding.initialize_distributed()
-    # MJX's put_model, which brax's mjcf.load_model calls without a device, takes jax.devices()[0]: process
-    # 0's device in every process. Until evoctl's env loaders pass this process's device, do it for them.
-    import brax.io.mjcf
-    put_model = brax.io.mjcf.mjx.put_model
-    brax.io.mjcf.mjx.put_model = lambda m, **kw: put_model(m, device=jax.local_devices()[0], **kw)
     sys.path.insert(0, {tests!r})
     from test_sharding import smoke_config
     from evoctl.train import Trainer

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Callable
+import functools
+from collections.abc import Callable, Iterator
+
+import jax
+from brax.io import mjcf
 
 from evoctl.envs.brax_tasks import BRAX_TASKS, make_brax_task
 from evoctl.envs.core import EnvOptions, EvoEnv, SafetyOptions
@@ -50,4 +55,25 @@ def make_options(name: str, **overrides) -> EnvOptions:
 def make_env(name: str, **overrides) -> EvoEnv:
     """Builds env `name` (see `env_names()`) at 500 Hz with its options overridden by keyword."""
     options = make_options(name, **overrides)
-    return REGISTRY[name].make(name, options)
+    with _mjx_models_on_local_device():
+        return REGISTRY[name].make(name, options)
+
+
+@contextlib.contextmanager
+def _mjx_models_on_local_device() -> Iterator[None]:
+    """In a job of several processes, builds the MJX models on this process's first device.
+
+    brax's `mjcf.load_model` calls `mjx.put_model` without a device, and MJX then takes `jax.devices()[0]`,
+    which belongs to process 0: every other process would hold a model it cannot read (its arrays have no
+    data there) and close its jitted steps over it. Neither brax's env classes nor `load_model` take a
+    device, so for the duration of the build the device is passed for them. One process: nothing changes.
+    """
+    if jax.process_count() == 1:
+        yield
+        return
+    put_model = mjcf.mjx.put_model
+    mjcf.mjx.put_model = functools.partial(put_model, device=jax.local_devices()[0])
+    try:
+        yield
+    finally:
+        mjcf.mjx.put_model = put_model
