@@ -336,17 +336,16 @@ TWO_PROCESS_TASK = """
 """
 
 
-@pytest.mark.slow
-def test_two_slurm_tasks_join_one_mesh_and_evaluate_one_population(tmp_path):
-    """Two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one job step."""
+def run_two_slurm_tasks(script):
+    """`script` in two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one job
+    step; asserts both exit 0 and returns their stdouts."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         coordinator = f"127.0.0.1:{s.getsockname()[1]}"
-    script = textwrap.dedent(TWO_PROCESS_TASK.format(tests=os.path.dirname(__file__)))
     env = {k: v for k, v in os.environ.items() if not k.startswith("SLURM_")}
     tasks = [
         subprocess.Popen(
-            [sys.executable, "-c", script],
+            [sys.executable, "-c", textwrap.dedent(script)],
             env={
                 **env,
                 "JAX_PLATFORMS": "cpu",
@@ -365,7 +364,14 @@ def test_two_slurm_tasks_join_one_mesh_and_evaluate_one_population(tmp_path):
     outputs = [task.communicate(timeout=600) for task in tasks]
     for task, (_, err) in zip(tasks, outputs, strict=True):
         assert task.returncode == 0, err[-4000:]
-    reports = [report_of(out) for out, _ in outputs]
+    return [out for out, _ in outputs]
+
+
+@pytest.mark.slow
+def test_two_slurm_tasks_join_one_mesh_and_evaluate_one_population():
+    """Two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one job step."""
+    outputs = run_two_slurm_tasks(TWO_PROCESS_TASK.format(tests=os.path.dirname(__file__)))
+    reports = [report_of(out) for out in outputs]
     for report in reports:
         assert report["joined"] and report["processes"] == 2 and report["mesh"] == 4
         # 16 envs over 4 devices of 2 processes: each process holds 2 shards of 4
@@ -378,3 +384,57 @@ def test_two_slurm_tasks_join_one_mesh_and_evaluate_one_population(tmp_path):
     np.testing.assert_allclose(
         reports[0]["fitness"], np.asarray(metrics["train/pgpe/mean_fitness"]), rtol=PGPE_RTOL
     )
+
+
+TWO_PROCESS_RUN = """
+    import json, sys
+    from evoctl import sharding
+    sharding.initialize_distributed()
+    sys.path.insert(0, {tests!r})
+    from test_sharding import smoke_config
+    from evoctl.train import run_training
+    print("REPORT " + json.dumps(run_training(smoke_config(), {run_dir!r})))
+"""
+
+
+@pytest.mark.slow
+def test_a_two_process_run_writes_its_files_once_and_resumes_in_one_process(four_and_one):
+    """run_training in two processes of one job, both on one run directory: the same run as on one device
+    (to rounding), metrics.csv written once, and its section-1 checkpoint resumes in a one-device process."""
+    root, _, run1, _ = four_and_one
+    run2 = root / "two_process"
+    outputs = run_two_slurm_tasks(TWO_PROCESS_RUN.format(tests=os.path.dirname(__file__), run_dir=str(run2)))
+    summaries = [report_of(out) for out in outputs]
+    assert summaries[0] == {**summaries[1], "wall_s": summaries[0]["wall_s"]}
+    assert json.loads((run2 / "summary.json").read_text())["eval/return"] == summaries[0]["eval/return"]
+    rows2, rows1 = read_rows(run2), read_rows(run1)
+    assert [(r["phase"], r["iteration"]) for r in rows2] == [(r["phase"], r["iteration"]) for r in rows1]
+    np.testing.assert_allclose(
+        numeric(rows2, "pgpe", "train/pgpe/mean_fitness"),
+        numeric(rows1, "pgpe", "train/pgpe/mean_fitness"),
+        rtol=RTOL,
+    )
+    assert (run2 / "curves.png").is_file() and (run2 / "versions.json").is_file()
+    assert_close_checkpoints(run2, run1)
+    # evoctl eval's restore (an abstract template): the global arrays come back on this process's device
+    trainer = Trainer(smoke_config())
+    state, _ = checkpoint.restore(run2, 2, jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
+    saved = checkpoint.restore_leaves(run2, 2)
+    for key, leaf in checkpoint._to_saveable(state).items():
+        np.testing.assert_array_equal(np.asarray(leaf), saved[key], err_msg=key)
+
+    resumed = root / "two_process_resumed"
+    shutil.copytree(run2, resumed, ignore=shutil.ignore_patterns("tb"))
+    shutil.rmtree(resumed / "checkpoints" / "2")
+    (resumed / "summary.json").unlink()
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("SLURM_")}
+    result = subprocess.run(
+        [sys.executable, "-m", "evoctl", "train", f"resume={resumed}"],
+        cwd=root,
+        env={**env, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert_close_checkpoints(resumed, run1)

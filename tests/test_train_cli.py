@@ -89,12 +89,17 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
 
 
 @pytest.mark.slow
-def test_multirun_of_two_seeds_writes_two_runs_with_checkpoints(tmp_path):
+def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_runs(tmp_path):
     sweep = tmp_path / "sweep"
-    result = evoctl(
-        "train", "-m", *SMOKE, "lowlevel=pd", "seed=0,1", f"hydra.sweep.dir={sweep}", cwd=tmp_path
-    )
+    args = ["-m", *SMOKE, "lowlevel=pd", "seed=0,1", "resume=auto", f"hydra.sweep.dir={sweep}"]
+    killed = evoctl("train", *args, cwd=tmp_path, env_extra={"EVOCTL_FAULT_KILL_AFTER_SECTION": "1"})
+    assert killed.returncode == -9  # SIGKILL in seed 0's job, after its section 1; seed 1 never started
+    assert checkpoint.complete_steps(sweep / "reacher1d-pd-seed0") == [1]
+    assert not (sweep / "reacher1d-pd-seed1").exists()
+
+    result = evoctl("train", *args, cwd=tmp_path)  # the same command again: seed 0 goes on, seed 1 starts
     assert result.returncode == 0, result.stderr[-3000:]
+    assert "resuming" in result.stderr + result.stdout
     runs = sorted(p.name for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
     assert runs == ["reacher1d-pd-seed0", "reacher1d-pd-seed1"]
     for name in runs:
@@ -114,3 +119,16 @@ def test_multirun_of_two_seeds_writes_two_runs_with_checkpoints(tmp_path):
         assert versions["packages"]["jax"] and "git_commit" in versions
     seeds = [json.loads((sweep / n / "summary.json").read_text())["eval/return"] for n in runs]
     assert seeds[0] != seeds[1]
+    # the resumed seed 0 has the rows of the uninterrupted seed 1: section 0's once (kept, not redone)
+    steps = [[r.split(",")[:3] for r in (sweep / n / "metrics.csv").read_text().splitlines()] for n in runs]
+    assert steps[0] == steps[1] and len(steps[0]) > 2
+
+    saved = (sweep / runs[0] / "checkpoints" / "2").stat().st_mtime_ns
+    again = evoctl("train", *args, cwd=tmp_path)  # both complete: nothing to do
+    assert again.returncode == 0 and (sweep / runs[0] / "checkpoints" / "2").stat().st_mtime_ns == saved
+    assert (again.stderr + again.stdout).count("is complete (resume=auto): nothing to do") == 2
+    # the same directory, another config: refused, naming what differs
+    other = evoctl(
+        "train", *args[:-3], "seed=0", "resume=auto", "ppo.learning_rate=1e-3", args[-1], cwd=tmp_path
+    )
+    assert other.returncode != 0 and "ppo.learning_rate=0.001 (saved: 0.0003)" in other.stderr + other.stdout

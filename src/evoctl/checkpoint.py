@@ -80,6 +80,13 @@ class RunCheckpointer:
         self._manager.close()
 
 
+def _this_device() -> jax.sharding.Sharding:
+    """Where a leaf restores when the template gives no sharding and the one it was saved with names devices
+    this process lacks (a multi-process job's global arrays; one process saves host arrays, which carry none):
+    this process's first device."""
+    return jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+
+
 def restore(run_dir: Path, step: int, template: Any | None = None) -> tuple[Any, dict]:
     """(state, meta) of `step`. template: a pytree (or its `jax.eval_shape`) fixing structure and dtypes;
     without one, only `meta` is restored and state is None."""
@@ -88,7 +95,8 @@ def restore(run_dir: Path, step: int, template: Any | None = None) -> tuple[Any,
             restored = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
             return None, dict(restored["meta"])
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(template))
-        args = ocp.args.Composite(state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore())
+        state_args = ocp.args.StandardRestore(abstract, fallback_sharding=_this_device())
+        args = ocp.args.Composite(state=state_args, meta=ocp.args.JsonRestore())
         restored = manager.restore(step, args=args)
         return _from_saved(restored["state"], template), dict(restored["meta"])
 
@@ -97,7 +105,8 @@ def restore_leaves(run_dir: Path, step: int) -> dict[str, Any]:
     """The raw saved leaves of `step` (`leaf_00000`...: numpy arrays), without a template: for comparing
     checkpoints and for tools that only read them."""
     with _manager(run_dir, read_only=True) as manager:
-        restored = manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+        state_args = ocp.args.StandardRestore(fallback_sharding=_this_device())
+        restored = manager.restore(step, args=ocp.args.Composite(state=state_args))
         return {k: np.asarray(v) for k, v in restored["state"].items()}
 
 

@@ -15,6 +15,7 @@ USAGE = """usage: evoctl <command> [args]
 commands:
   train [overrides]      train a bi-level controller (Hydra: env=ant lowlevel=mlp seed=0, -m for sweeps)
   train resume=<run_dir> continue an interrupted run from its latest checkpoint
+  train -m ... resume=auto  continue each job's run where its directory holds one (requeued/relaunched sweeps)
   eval runs=<dirs> ...   evaluate runs into normalized-score CSVs
   envs                   list the registered environments with their sizes and PD gains
 """
@@ -72,7 +73,7 @@ def enable_compilation_cache() -> None:
 def _resume_overrides(argv: list[str]) -> list[str]:
     """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again."""
     resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
-    if not resume:
+    if not resume or resume[-1] == "auto":  # auto: the run's own hydra.run.dir, resumed if it holds one
         return argv
     from evoctl.checkpoint import check_run_dir
 

@@ -13,6 +13,7 @@ import csv
 import dataclasses
 import functools
 import importlib.metadata
+import json
 import logging
 import os
 import signal
@@ -229,8 +230,11 @@ def record_environment(run_dir: Path) -> None:
 class MetricsLog:
     """metrics.csv (one row per PPO update and per PGPE generation) and TensorBoard."""
 
-    def __init__(self, run_dir: Path, keep_sections_below: int):
+    def __init__(self, run_dir: Path, keep_sections_below: int, enabled: bool = True):
+        self.enabled = enabled  # False: writes nothing (the processes other than 0 of a multi-process job)
         self.path = run_dir / "metrics.csv"
+        if not enabled:
+            return
         rows = []
         if self.path.exists():  # a resumed run: drop rows of sections that will be redone
             with self.path.open() as f:
@@ -244,6 +248,8 @@ class MetricsLog:
         self.tb = SummaryWriter(str(run_dir / "tb"))
 
     def write(self, rows: list[dict]) -> None:
+        if not self.enabled:
+            return
         with self.path.open("a", newline="") as f:
             csv.DictWriter(f, METRIC_COLUMNS, extrasaction="ignore").writerows(rows)
         for row in rows:
@@ -253,7 +259,8 @@ class MetricsLog:
         self.tb.flush()
 
     def close(self) -> None:
-        self.tb.close()
+        if self.enabled:
+            self.tb.close()
 
 
 def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dict]:
@@ -282,24 +289,67 @@ def _run_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
+AUTO_RESUME = "auto"
+
+
+def _saved_config(run_dir: Path) -> TrainConfig:
+    return to_train_config(OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE)))
+
+
+def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path) -> None:
+    """resume=auto continues the run in its directory only if it is this config's run (but for `devices`,
+    this machine's): else stops, naming the keys that differ."""
+    ours, theirs = (to_dict(dataclasses.replace(c, resume=None, devices=None)) for c in (cfg, saved))
+    differ = _differing_keys(ours, theirs)
+    if differ:
+        raise SystemExit(
+            f"evoctl train: resume=auto: {run_dir} holds a run of another config "
+            f"({', '.join(differ)}); "
+            "choose another hydra.run.dir, or continue that run with resume=<its dir>"
+        )
+
+
+def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    keys = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            keys += _differing_keys(x, y, f"{prefix}{key}.")
+        elif x != y:
+            keys.append(f"{prefix}{key}={x!r} (saved: {y!r})")
+    return keys
+
+
 def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary."""
     logging.getLogger("absl").setLevel(logging.WARNING)  # Orbax logs every file it writes at INFO
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
     run_dir.mkdir(parents=True, exist_ok=True)
+    # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
+    # in each checkpoint; the run's other files are written by process 0 alone.
+    primary = jax.process_index() == 0
     start = 0
-    if cfg.resume:
-        saved = to_train_config(OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE)))
-        cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
+    # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
+    resuming = bool(cfg.resume) and (cfg.resume != AUTO_RESUME or checkpoint.latest_step(run_dir) is not None)
+    if resuming:
+        saved = _saved_config(run_dir)
         start = checkpoint.latest_step(run_dir) or 0
+        if cfg.resume == AUTO_RESUME:
+            _check_same_run(cfg, saved, run_dir)
+            if start >= saved.budget.sections and (run_dir / "summary.json").is_file():
+                log.info("%s is complete (resume=auto): nothing to do", run_dir)
+                return json.loads((run_dir / "summary.json").read_text())
+        cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
     else:
         if checkpoint.latest_step(run_dir) is not None:
             raise SystemExit(
                 f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
-                f"resume={run_dir}, or choose another hydra.run.dir"
+                f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir"
             )
-        OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
-    record_environment(run_dir)
+        if primary:
+            OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
+    if primary:
+        record_environment(run_dir)
 
     trainer = Trainer(cfg)
     sections = cfg.budget.sections
@@ -312,7 +362,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
     ckpt = checkpoint.RunCheckpointer(run_dir)
-    metrics_log = MetricsLog(run_dir, keep_sections_below=start)
+    metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary)
     substeps = trainer.bilevel.substeps
     ppo_batch = cfg.ppo.batch_size
     total_sim = sections * (
@@ -441,10 +491,11 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         "eval/episodes": cfg.budget.eval_episodes,
         **counters,
     }
-    checkpoint.write_json(run_dir / "summary.json", summary)
-    plot_learning_curves(
-        run_dir / "metrics.csv", run_dir / "curves.png", f"{cfg.env.name} / {cfg.lowlevel.name}"
-    )
+    if primary:
+        checkpoint.write_json(run_dir / "summary.json", summary)
+        plot_learning_curves(
+            run_dir / "metrics.csv", run_dir / "curves.png", f"{cfg.env.name} / {cfg.lowlevel.name}"
+        )
     log.info(
         "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
         summary["eval/return"],

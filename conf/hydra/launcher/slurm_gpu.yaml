@@ -6,7 +6,9 @@ defaults:
   - submitit_slurm@launcher
 launcher:
   partition: null           # sbatch --partition; null: the cluster's default (hydra.launcher.partition=gpu)
-  timeout_min: 240          # sbatch --time, minutes; a job past it is killed (resume=<its run dir> goes on)
+  # sbatch --time, minutes; a job past it is killed. resume=<its run dir> goes on; or relaunch the sweep
+  # with resume=auto and the same hydra.sweep.dir: finished jobs are skipped, killed ones continue.
+  timeout_min: 240
   gpus_per_node: 1          # GPUs of a job; with devices=null evoctl shards over all of them
   tasks_per_node: 1         # processes a node; one per GPU with nodes > 1 makes a multi-process JAX job
   nodes: 1
