@@ -11,27 +11,38 @@
 # latest checkpoint, which eval scores as unfinished (its checkpoint_step says so). The eval's time is reserved
 # (EVAL_S). $OUT gets table.md, summary.csv, episodes.csv, scores.png and results.tgz (every log and run
 # directory less its checkpoints): the device machine returns at most 8 files.
+#
+# JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
+# 0.9 / JOBS of its memory: one run's compilation (host CPUs) and host work then overlap another's GPU work,
+# and seed 0 of every env x method compiles in parallel (the seeds after it compile from the persistent cache).
 set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
-RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-90}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}
+RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-90}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W/runs"
 source "$(dirname "$0")/gpu_common.sh"
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(awk "BEGIN {print 0.9 / $JOBS}")}
+train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name>.log, a line when it ends
+  local name=$1 seconds=$2; shift 2
+  timeout "$seconds" "$PY" -m evoctl train "$@" hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1
+  echo "$name: rc $? at $(($(date +%s) - t0)) s"
+}
 for seed in $SEEDS; do
   for env in $ENVS; do
     for method in $METHODS; do
+      while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n; done
       name=$env-$method-seed$seed
       avail=$(($(left) - EVAL_S))
       if [ "$avail" -lt "$RUN_S" ]; then echo "$name: not started, $(left) s left"; continue; fi
       # shellcheck disable=SC2086  # TRAIN_ARGS: Hydra overrides, one word each
-      timeout "$avail" "$PY" -m evoctl train env="$env" lowlevel="$method" seed="$seed" $TRAIN_ARGS \
-        hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1
-      echo "$name: rc $? at $(($(date +%s) - t0)) s"
+      train "$name" "$avail" env="$env" lowlevel="$method" seed="$seed" $TRAIN_ARGS &
     done
   done
 done
+wait
 eval_s=$(left); [ "$eval_s" -ge 1 ] || eval_s=1  # timeout 0 would mean none
 timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" > "$W/eval.log" 2>&1
 echo "eval: rc $? at $(($(date +%s) - t0)) s"

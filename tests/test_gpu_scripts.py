@@ -22,7 +22,8 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
         "WORK": str(tmp_path / "work"),
         "EVOCTL_COMPILATION_CACHE": str(tmp_path / "xla"),
         "ENVS": "reacher1d",
-        "METHODS": "torque",
+        "METHODS": "torque pd",
+        "JOBS": "2",
         "SEEDS": "0",
         "TRAIN_ARGS": "budget=smoke",
         "EPISODES": "4",
@@ -39,10 +40,13 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    assert "reacher1d-torque-seed0: rc 0" in proc.stdout and "eval: rc 0" in proc.stdout, proc.stdout
+    for name in ("reacher1d-torque-seed0", "reacher1d-pd-seed0"):  # trained at the same time (JOBS=2)
+        assert f"{name}: rc 0" in proc.stdout, proc.stdout
+    assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert returned == ["episodes.csv", "results.tgz", "scores.png", "summary.csv", "table.md"]
     assert "| reacher1d |" in (out / "table.md").read_text()
+    assert (out / "summary.csv").read_text().count("reacher1d,") == 2
     with tarfile.open(out / "results.tgz") as tgz:
         names = tgz.getnames()
     assert "./runs/reacher1d-torque-seed0/summary.json" in names
