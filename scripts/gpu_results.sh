@@ -19,15 +19,21 @@ set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
-RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-90}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
+RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-120}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
+[[ $JOBS =~ ^[1-9][0-9]*$ ]] || { echo "JOBS must be a positive integer, got '$JOBS'"; exit 2; }
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W/runs"
 source "$(dirname "$0")/gpu_common.sh"
-export XLA_PYTHON_CLIENT_PREALLOCATE=false
-export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(awk "BEGIN {print 0.9 / $JOBS}")}
+# Each training's share of the GPU's memory (the eval after them runs alone, uncapped); a fraction already set
+# under either of JAX's names is kept (setting both is an error).
+memory=()
+if [ -z "${XLA_PYTHON_CLIENT_MEM_FRACTION:-}${XLA_CLIENT_MEM_FRACTION:-}" ]; then
+  memory=(XLA_PYTHON_CLIENT_MEM_FRACTION="$(awk "BEGIN {print 0.9 / $JOBS}")")
+fi
 train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name>.log, a line when it ends
   local name=$1 seconds=$2; shift 2
-  timeout "$seconds" "$PY" -m evoctl train "$@" hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1
+  env XLA_PYTHON_CLIENT_PREALLOCATE=false "${memory[@]}" timeout "$seconds" "$PY" -m evoctl train "$@" \
+    hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
 }
 for seed in $SEEDS; do

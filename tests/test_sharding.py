@@ -361,7 +361,11 @@ def run_two_slurm_tasks(script):
         )
         for i in range(2)
     ]
-    outputs = [task.communicate(timeout=600) for task in tasks]
+    try:
+        outputs = [task.communicate(timeout=600) for task in tasks]
+    finally:  # one task failing leaves the other waiting in a collective: do not leave it behind
+        for task in tasks:
+            task.kill()
     for task, (_, err) in zip(tasks, outputs, strict=True):
         assert task.returncode == 0, err[-4000:]
     return [out for out, _ in outputs]

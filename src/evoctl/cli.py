@@ -15,7 +15,7 @@ USAGE = """usage: evoctl <command> [args]
 commands:
   train [overrides]      train a bi-level controller (Hydra: env=ant lowlevel=mlp seed=0, -m for sweeps)
   train resume=<run_dir> continue an interrupted run from its latest checkpoint
-  train -m ... resume=auto  continue each job's run where its directory holds one (requeued/relaunched sweeps)
+  train -m ... resume=auto  relaunch a sweep (same hydra.sweep.dir): unfinished jobs go on, done ones skip
   eval runs=<dirs> ...   evaluate runs into normalized-score CSVs
   envs                   list the registered environments with their sizes and PD gains
 """

@@ -136,7 +136,8 @@ def to_host(state: Any) -> Any:
     """numpy copies of `state`'s leaves, to checkpoint: Orbax records a jax.Array's devices, and refuses a
     restore on other devices unless every leaf's target sharding is given (an abstract `jax.eval_shape`
     template, or none at all, then fails). With several processes the leaves stay global jax.Arrays (no
-    process holds them whole); such checkpoints restore only through a template with shardings."""
+    process holds them whole); such checkpoints restore through a template's shardings, or where it has none
+    onto the restoring process's first device (`checkpoint.restore`'s fallback)."""
     return jax.device_get(state) if jax.process_count() == 1 else state
 
 

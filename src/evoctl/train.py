@@ -293,6 +293,10 @@ AUTO_RESUME = "auto"
 
 
 def _saved_config(run_dir: Path) -> TrainConfig:
+    try:
+        checkpoint.check_run_dir(run_dir)
+    except ValueError as err:
+        raise SystemExit(f"evoctl train: {err}") from None
     return to_train_config(OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE)))
 
 
@@ -492,10 +496,10 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         **counters,
     }
     if primary:
-        checkpoint.write_json(run_dir / "summary.json", summary)
         plot_learning_curves(
             run_dir / "metrics.csv", run_dir / "curves.png", f"{cfg.env.name} / {cfg.lowlevel.name}"
         )
+        checkpoint.write_json(run_dir / "summary.json", summary)  # last: resume=auto reads it as "complete"
     log.info(
         "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
         summary["eval/return"],
