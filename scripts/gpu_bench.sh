@@ -6,6 +6,7 @@
 #   ENV=humanoid BUDGET_S=400 bash scripts/gpu_bench.sh
 #   PYTHON=.venv/bin/python ENV=reacher1d BUDGET_S=150 JAX_PLATFORMS=cpu bash scripts/gpu_bench.sh   # a dry run here
 #   BASELINE_SRC=old/src bash scripts/gpu_bench.sh   # also an older tree's phases, for a before/after
+#   QUICK=1 BUDGET_S=330 bash scripts/gpu_bench.sh   # a short call: the paper-scale run, then bench.py (no cache)
 #
 # 1. scripts/bench.py (raw physics, PGPE and PPO phases, ratios, compile times, memory), persistent cache cold
 # 2. a paper-scale `evoctl train env=$ENV lowlevel=mlp` (wall_s in its summary.json), cache cold
@@ -28,6 +29,11 @@ step() {  # step <name> <min seconds left> <command...>: runs it bounded by the 
   timeout "$(left)" "$@" > "$W/$name.log" 2>&1
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
 }
+if [ -n "${QUICK:-}" ]; then  # a short call: the paper-scale run first (its metrics.csv has both phases' rates)
+  step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
+  step bench 60 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV"
+  BASELINE_SRC=; BUDGET_S=0  # nothing after these two
+fi
 step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
 step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
 if [ -n "${BASELINE_SRC:-}" ]; then
