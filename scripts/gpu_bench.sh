@@ -29,20 +29,21 @@ step() {  # step <name> <min seconds left> <command...>: runs it bounded by the 
   timeout "$(left)" "$@" > "$W/$name.log" 2>&1
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
 }
+train=("$PY" -m evoctl train env="$ENV" lowlevel=mlp)  # the paper-scale EvoControl run, then seed= and its dir
 if [ -n "${QUICK:-}" ]; then  # a short call: the paper-scale run first (its metrics.csv has both phases' rates)
-  step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
+  step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
   step bench 60 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV"
-  BASELINE_SRC=; BUDGET_S=0  # nothing after these two
+else
+  step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
+  step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
+  if [ -n "${BASELINE_SRC:-}" ]; then
+    step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
+      "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
+  fi
+  step train_warm 60 "${train[@]}" seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
+  step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
+    "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
 fi
-step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
-step train_cold 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
-if [ -n "${BASELINE_SRC:-}" ]; then
-  step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
-    "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
-fi
-step train_warm 60 "$PY" -m evoctl train env="$ENV" lowlevel=mlp seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
-step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
-  "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
 cat "$W"/*.md 2>/dev/null
 grep -h '"wall_s"\|"eval/return"' "$W"/runs/*/summary.json 2>/dev/null
 cat "$W"/gpu.txt; cp "$W"/bench_*.md "$W"/bench_*.json "$OUT"/ 2>/dev/null

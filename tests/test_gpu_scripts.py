@@ -40,7 +40,7 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    for name in ("reacher1d-torque-seed0", "reacher1d-pd-seed0"):  # JOBS=2: both started at once
+    for name in ("reacher1d-torque-seed0", "reacher1d-pd-seed0"):  # JOBS=2
         assert f"{name}: rc 0" in proc.stdout, proc.stdout
     assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())

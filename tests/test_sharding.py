@@ -180,6 +180,36 @@ def assert_close_checkpoints(run_a, run_b, step=2):
             np.testing.assert_array_equal(leaf, leaves_b[key], err_msg=key)
 
 
+def assert_restores_saved_leaves(run_dir, template, step=2):
+    """checkpoint.restore through `template` gives back exactly the saved leaves; returns the meta."""
+    state, meta = checkpoint.restore(run_dir, step, template)
+    restored, saved = checkpoint._to_saveable(state), checkpoint.restore_leaves(run_dir, step)
+    assert restored.keys() == saved.keys()
+    for key, leaf in restored.items():
+        np.testing.assert_array_equal(np.asarray(leaf), saved[key], err_msg=key)
+    return meta
+
+
+def resume_section_2_on_one_device(run_dir, resumed):
+    """A copy of `run_dir` cut back to its section-1 checkpoint, resumed by `evoctl train resume=` in a
+    one-device process (no simulated devices, no Slurm variables); returns the copy."""
+    shutil.copytree(run_dir, resumed, ignore=shutil.ignore_patterns("tb"))
+    shutil.rmtree(resumed / "checkpoints" / "2")
+    (resumed / "summary.json").unlink()
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("SLURM_")}
+    result = subprocess.run(
+        [sys.executable, "-m", "evoctl", "train", f"resume={resumed}"],
+        cwd=resumed.parent,
+        env={**env, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert "over 1 device (cpu)" in result.stderr + result.stdout
+    return resumed
+
+
 def report_of(stdout):
     """The JSON a subprocess script printed on its `REPORT ` line."""
     line = next(line for line in stdout.splitlines() if line.startswith("REPORT "))
@@ -282,14 +312,8 @@ def test_a_four_device_checkpoint_restores_and_resumes_on_one_device(four_and_on
     trainer = Trainer(smoke_config())
     assert trainer.mesh.size == 1
     template = sharding.place_train_state(trainer.init(jax.random.PRNGKey(1)), trainer.mesh)
-    saved = checkpoint.restore_leaves(run4, 2)
     for tmpl in (template, jax.eval_shape(trainer.init, jax.random.PRNGKey(1))):
-        state, meta = checkpoint.restore(run4, 2, tmpl)
-        assert meta["config"]["devices"] == 4
-        restored = checkpoint._to_saveable(state)
-        assert restored.keys() == saved.keys()
-        for key, leaf in restored.items():
-            np.testing.assert_array_equal(np.asarray(leaf), saved[key], err_msg=key)
+        assert assert_restores_saved_leaves(run4, tmpl)["config"]["devices"] == 4
     state, _ = checkpoint.restore(run4, 2, template)
     assert all(
         leaf.sharding == template_leaf.sharding
@@ -297,22 +321,7 @@ def test_a_four_device_checkpoint_restores_and_resumes_on_one_device(four_and_on
     )
 
     # resume the 4-device run's section-1 checkpoint on one device: section 2 matches the one-device run's
-    resumed = root / "resumed"
-    shutil.copytree(run4, resumed, ignore=shutil.ignore_patterns("tb"))
-    shutil.rmtree(resumed / "checkpoints" / "2")
-    (resumed / "summary.json").unlink()
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    result = subprocess.run(
-        [sys.executable, "-m", "evoctl", "train", f"resume={resumed}"],
-        cwd=root,
-        env={**env, "JAX_PLATFORMS": "cpu"},
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert result.returncode == 0, result.stderr[-4000:]
-    assert "over 1 device (cpu)" in result.stderr + result.stdout
-    assert_close_checkpoints(resumed, run1)
+    assert_close_checkpoints(resume_section_2_on_one_device(run4, root / "resumed"), run1)
 
 
 TWO_PROCESS_TASK = """
@@ -422,23 +431,6 @@ def test_a_two_process_run_writes_its_files_once_and_resumes_in_one_process(four
     assert_close_checkpoints(run2, run1)
     # evoctl eval's restore (an abstract template): the global arrays come back on this process's device
     trainer = Trainer(smoke_config())
-    state, _ = checkpoint.restore(run2, 2, jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
-    saved = checkpoint.restore_leaves(run2, 2)
-    for key, leaf in checkpoint._to_saveable(state).items():
-        np.testing.assert_array_equal(np.asarray(leaf), saved[key], err_msg=key)
+    assert_restores_saved_leaves(run2, jax.eval_shape(trainer.init, jax.random.PRNGKey(0)))
 
-    resumed = root / "two_process_resumed"
-    shutil.copytree(run2, resumed, ignore=shutil.ignore_patterns("tb"))
-    shutil.rmtree(resumed / "checkpoints" / "2")
-    (resumed / "summary.json").unlink()
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS" and not k.startswith("SLURM_")}
-    result = subprocess.run(
-        [sys.executable, "-m", "evoctl", "train", f"resume={resumed}"],
-        cwd=root,
-        env={**env, "JAX_PLATFORMS": "cpu"},
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert result.returncode == 0, result.stderr[-4000:]
-    assert_close_checkpoints(resumed, run1)
+    assert_close_checkpoints(resume_section_2_on_one_device(run2, root / "two_process_resumed"), run1)

@@ -332,12 +332,13 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
+    latest = checkpoint.latest_step(run_dir)
     start = 0
     # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
-    resuming = bool(cfg.resume) and (cfg.resume != AUTO_RESUME or checkpoint.latest_step(run_dir) is not None)
+    resuming = bool(cfg.resume) and (cfg.resume != AUTO_RESUME or latest is not None)
     if resuming:
         saved = _saved_config(run_dir)
-        start = checkpoint.latest_step(run_dir) or 0
+        start = latest or 0
         if cfg.resume == AUTO_RESUME:
             _check_same_run(cfg, saved, run_dir)
             if start >= saved.budget.sections and (run_dir / "summary.json").is_file():
@@ -345,7 +346,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 return json.loads((run_dir / "summary.json").read_text())
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
     else:
-        if checkpoint.latest_step(run_dir) is not None:
+        if latest is not None:
             raise SystemExit(
                 f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
                 f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir"
