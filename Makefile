@@ -22,8 +22,11 @@ demo: $(STAMP)
 	$(BIN)/evoctl train -m env=reacher1d lowlevel=mlp,pd,torque budget=small hydra.sweep.dir=$(DEMO_DIR)
 	$(BIN)/evoctl eval runs=$(DEMO_DIR) episodes=64 out=$(DEMO_DIR)/eval
 
+# Two pytest workers, a test file each at a time (module-level caches and fixtures stay in one process): the
+# suite is mostly single-threaded XLA compilation, so two workers on two cores take about half the time.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests scripts
