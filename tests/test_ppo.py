@@ -11,7 +11,7 @@ import pytest  # noqa: E402
 from flax import struct  # noqa: E402
 
 from evoctl.algos.normalizer import init_normalizer, normalize, update_normalizer  # noqa: E402
-from evoctl.algos.ppo import PPO, PPOConfig, PPOState, compute_gae  # noqa: E402
+from evoctl.algos.ppo import PPO, PPOConfig, PPOState, compute_gae, discounted_returns  # noqa: E402
 
 EPISODE_LENGTH = 50
 POINT_SPEED = 0.1
@@ -250,3 +250,65 @@ def test_same_seed_same_params():
     np.testing.assert_array_equal(flat(state_a), flat(state_b))
     assert not np.array_equal(flat(state_a), flat(state_c))
     np.testing.assert_array_equal(state_a.normalizer.mean, state_b.normalizer.mean)
+
+
+def test_discounted_returns_match_python_loop():
+    rng = np.random.default_rng(0)
+    rewards = rng.normal(size=(7, 3)).astype(np.float32)
+    dones = (rng.random((7, 3)) < 0.3).astype(np.float32)
+    trace = rng.normal(size=3).astype(np.float32)
+    returns, carried = discounted_returns(jnp.asarray(trace), jnp.asarray(rewards), jnp.asarray(dones), 0.9)
+
+    expected = np.zeros_like(rewards)
+    g = trace.copy()
+    for t in range(7):
+        g = rewards[t] + 0.9 * g
+        expected[t] = g
+        g = np.where(dones[t] > 0, 0.0, g)
+    np.testing.assert_allclose(returns, expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(carried, g, rtol=1e-5, atol=1e-6)
+
+
+def scaled_point_ppo(cfg: PPOConfig, reward_scale: float) -> PPO:
+    reset_fn, step_fn = make_point_env(cfg.num_envs)
+
+    def scaled_step(state, action):
+        state = step_fn(state, action)
+        return state.replace(reward=state.reward * reward_scale)
+
+    return PPO(cfg=cfg, reset_fn=reset_fn, step_fn=scaled_step, obs_size=2, action_size=1)
+
+
+@pytest.mark.parametrize("normalize_reward", [True, False])
+def test_reward_normalization_lets_the_critic_follow_large_returns(normalize_reward):
+    """The value loss clips each value's move to clip_eps (0.2) per update, in the critic's own units.
+
+    With reward normalization (the default) the critic learns unit-scale targets, and multiplying every
+    reward by 1000 leaves learning unchanged up to float rounding. Its value loss falls to about 5% of the
+    first update's within 30 updates (measured: 0.71 to 0.033 at either scale).
+
+    Without it, at scale 1000 the critic is held back. Measured: the loss is still 69% of the first after 30
+    updates (1.08e7 to 7.5e6).
+    """
+    cfg = PPOConfig(
+        num_envs=32, num_steps=10, num_minibatches=2, hidden_sizes=(16,), normalize_reward=normalize_reward
+    )
+
+    def train(scale):
+        ppo = scaled_point_ppo(cfg, scale)
+        state, metrics = ppo.train_chunk(ppo.init(jax.random.PRNGKey(0)), 30)
+        flat = np.concatenate([np.ravel(x) for x in jax.tree.leaves(state.params)])
+        return flat, {k: np.asarray(v) for k, v in metrics.items()}
+
+    large, metrics = train(1000.0)
+    value_loss = metrics["train/ppo/value_loss"]
+    if normalize_reward:
+        small, metrics_small = train(1.0)
+        assert np.max(np.abs(small - large)) < 1e-3 * np.max(np.abs(small))
+        np.testing.assert_allclose(
+            metrics["train/ppo/reward_scale"], 1000.0 * metrics_small["train/ppo/reward_scale"], rtol=1e-4
+        )
+        assert value_loss[-1] < 0.1 * value_loss[0]
+    else:
+        np.testing.assert_array_equal(metrics["train/ppo/reward_scale"], 1.0)
+        assert value_loss[-1] > 0.5 * value_loss[0]

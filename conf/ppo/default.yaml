@@ -13,3 +13,4 @@ max_grad_norm: 0.5
 anneal_lr: false
 hidden_sizes: [256, 256]  # [ours]: PureJaxRL's continuous-control actor-critic
 normalize_obs: true       # running mean/std of the high-level observation
+normalize_reward: true    # rewards / running std of the discounted return (PureJaxRL NORMALIZE_ENV)

@@ -115,12 +115,13 @@ def replicate(tree: Any, mesh: Mesh) -> Any:
 
 def ppo_state_shardings(state: PPOState, mesh: Mesh) -> Any:
     """The sharding of each leaf of a PPO state over a `VecBiLevelEnv`: the env-batch leaves of
-    `env_state` (sim, obs, reward, done, info, episode_return, keys: [num_envs, ...]) split on axis 0;
-    networks, optimizer, normalizer, key, update_step and the env state's shared fields replicated."""
+    `env_state` (sim, obs, reward, done, info, episode_return, keys: [num_envs, ...]) and the per-env
+    return_trace split on axis 0; networks, optimizer, normalizers, key, update_step and the env state's
+    shared fields replicated."""
     shardings = jax.tree.map(lambda _: replicated(mesh), state)
     env_state = jax.tree.map(lambda _: batch_sharding(mesh), state.env_state)
     shared = {name: getattr(shardings.env_state, name) for name in SHARED_ENV_FIELDS}
-    return shardings.replace(env_state=env_state.replace(**shared))
+    return shardings.replace(env_state=env_state.replace(**shared), return_trace=batch_sharding(mesh))
 
 
 def place_ppo_state(state: PPOState, mesh: Mesh) -> PPOState:

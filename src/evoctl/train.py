@@ -55,6 +55,7 @@ METRIC_COLUMNS = (
     "train/ppo/entropy",
     "train/ppo/approx_kl",
     "train/ppo/clip_frac",
+    "train/ppo/reward_scale",
     "train/nan_resets",
     "train/pgpe/mean_fitness",
     "train/pgpe/max_fitness",

@@ -37,7 +37,7 @@ from flax import struct
 from jax import lax
 
 from evoctl.algos.networks import ActorCritic, gaussian_entropy, gaussian_log_prob
-from evoctl.algos.normalizer import NormalizerState, init_normalizer, normalize, update_normalizer
+from evoctl.algos.normalizer import VAR_EPS, NormalizerState, init_normalizer, normalize, update_normalizer
 
 EnvState = Any
 Metrics = dict[str, jax.Array]
@@ -47,7 +47,13 @@ _ADV_EPS = 1e-8
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters; defaults are PureJaxRL's for Brax continuous control."""
+    """PPO hyperparameters; defaults are PureJaxRL's for Brax continuous control.
+
+    normalize_obs and normalize_reward are PureJaxRL's NORMALIZE_ENV: observations standardized by their
+    running statistics, rewards divided by the running standard deviation of each env's discounted return.
+    The latter keeps value targets near unit scale, which the value clipping (clip_eps in the value's own
+    units) assumes: without it a critic for returns in the hundreds moves at most clip_eps per update.
+    """
 
     learning_rate: float = 3e-4
     num_envs: int = 1024
@@ -63,6 +69,7 @@ class PPOConfig:
     anneal_lr: bool = False
     hidden_sizes: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
+    normalize_reward: bool = True
 
     def __post_init__(self):
         # YAML and OmegaConf hand sequences over as lists; a list field would make the config unhashable
@@ -134,17 +141,42 @@ def compute_gae(
     return advantages, advantages + values
 
 
+def discounted_returns(
+    trace: jax.Array, rewards: jax.Array, dones: jax.Array, gamma: float
+) -> tuple[jax.Array, jax.Array]:
+    """Each env's discounted return so far in its episode, G_t = r_t + gamma * G_{t-1}, restarting at 0 after
+    an episode ends. trace: [N], G before the rollout; rewards, dones: [T, N]. Returns (G [T, N], the trace
+    to carry into the next rollout [N])."""
+
+    def step(trace, step):
+        reward, done = step
+        value = reward + gamma * trace
+        return value * (1.0 - done), value
+
+    trace, returns = lax.scan(step, trace, (rewards, dones))
+    return returns, trace
+
+
+def reward_scale(return_normalizer: NormalizerState) -> jax.Array:
+    """The divisor of the rewards: the standard deviation of the discounted returns seen so far, []."""
+    return jnp.sqrt(return_normalizer.var[0] + VAR_EPS)
+
+
 @struct.dataclass
 class PPOState:
     """Everything `update` carries. All leaves are arrays, so Orbax saves and restores it exactly.
 
     params: ActorCritic variables; opt_state: optax state; normalizer: observation statistics;
-    env_state: the batched env pytree; key: [2] uint32 raw PRNG key; update_step: [] int32.
+    return_normalizer: statistics of the discounted returns (size 1; its var scales the rewards);
+    return_trace: [num_envs] each env's discounted return so far in its episode; env_state: the batched env
+    pytree; key: [2] uint32 raw PRNG key; update_step: [] int32.
     """
 
     params: Any
     opt_state: optax.OptState
     normalizer: NormalizerState
+    return_normalizer: NormalizerState
+    return_trace: jax.Array
     env_state: EnvState
     key: jax.Array
     update_step: jax.Array
@@ -222,11 +254,14 @@ class PPO:
             key = jax.random.key_data(key)
         key, key_params, key_reset = jax.random.split(key, 3)
         params = self.network.init(key_params, jnp.zeros((1, self.obs_size), jnp.float32))
+        env_state = self.reset_fn(key_reset)
         return PPOState(
             params=params,
             opt_state=self.optimizer.init(params),
             normalizer=init_normalizer(self.obs_size),
-            env_state=self.reset_fn(key_reset),
+            return_normalizer=init_normalizer(1),
+            return_trace=jnp.zeros_like(env_state.reward),
+            env_state=env_state,
             key=key,
             update_step=jnp.zeros((), jnp.int32),
         )
@@ -245,7 +280,15 @@ class PPO:
         cfg = self.cfg
         key, key_rollout, key_sgd = jax.random.split(state.key, 3)
         env_state, traj = self.rollout(state, key_rollout)
-        batch = self._make_batch(state, traj, env_state.obs)
+        returns, return_trace = discounted_returns(state.return_trace, traj.reward, traj.done, cfg.gamma)
+        return_normalizer = state.return_normalizer
+        rewards = traj.reward
+        if cfg.normalize_reward:
+            # Statistics first, then the scaling, as PureJaxRL's NormalizeVecReward: the first rollout is
+            # already scaled by its own spread.
+            return_normalizer = update_normalizer(return_normalizer, returns.reshape(-1, 1))
+            rewards = rewards / reward_scale(return_normalizer)
+        batch = self._make_batch(state, traj, rewards, env_state.obs)
         state, sgd_metrics = self._learn(state, batch, key_sgd)
         normalizer = state.normalizer
         if cfg.normalize_obs:
@@ -253,9 +296,15 @@ class PPO:
             # so ratios start at exactly 1 and the stored values match the value targets.
             normalizer = update_normalizer(normalizer, traj.obs.reshape(-1, self.obs_size))
         state = state.replace(
-            normalizer=normalizer, env_state=env_state, key=key, update_step=state.update_step + 1
+            normalizer=normalizer,
+            return_normalizer=return_normalizer,
+            return_trace=return_trace,
+            env_state=env_state,
+            key=key,
+            update_step=state.update_step + 1,
         )
-        return state, {**sgd_metrics, **self._rollout_metrics(traj)}
+        metrics = {**sgd_metrics, **self._rollout_metrics(traj)}
+        return state, {**metrics, "train/ppo/reward_scale": reward_scale(return_normalizer)}
 
     @functools.partial(jax.jit, static_argnums=(0, 2), donate_argnums=(1,))
     def train_chunk(self, state: PPOState, num_updates: int) -> tuple[PPOState, Metrics]:
@@ -301,8 +350,11 @@ class PPO:
 
         return lax.scan(rollout_step, state.env_state, jax.random.split(key, self.cfg.num_steps))
 
-    def _make_batch(self, state: PPOState, traj: Transition, last_obs: jax.Array) -> Batch:
-        """Values and GAE for a [T, N] trajectory, flattened to [T * N]. last_obs: [N, obs_size]."""
+    def _make_batch(
+        self, state: PPOState, traj: Transition, rewards: jax.Array, last_obs: jax.Array
+    ) -> Batch:
+        """Values and GAE for a [T, N] trajectory, flattened to [T * N]. rewards: [T, N], traj.reward as the
+        critic learns it (scaled where cfg.normalize_reward); last_obs: [N, obs_size]."""
         values = self._value(state.params, state.normalizer, traj.obs)
         # The next row of `values` is V(next obs) except across an episode boundary, where the next obs is a
         # fresh episode's; there the pre-reset obs is the one to bootstrap from (it matters on truncation).
@@ -312,7 +364,7 @@ class PPO:
         final_values = self._value(state.params, state.normalizer, traj.final_obs)
         next_values = jnp.where(traj.done > 0, final_values, next_values)
         advantages, targets = compute_gae(
-            traj.reward, values, next_values, traj.done, traj.truncation, self.cfg.gamma, self.cfg.gae_lambda
+            rewards, values, next_values, traj.done, traj.truncation, self.cfg.gamma, self.cfg.gae_lambda
         )
         batch = Batch(traj.obs, traj.action, traj.log_prob, values, advantages, targets)
         return jax.tree.map(lambda x: x.reshape(self.cfg.batch_size, *x.shape[2:]), batch)
