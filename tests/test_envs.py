@@ -37,7 +37,16 @@ def short_rollout(name):
             def body(state, key_step):
                 action = jax.random.uniform(key_step, (NUM_ENVS, env.action_size), minval=-1, maxval=1)
                 state = jax.vmap(env.step)(state, action)
-                return state, (state.obs, state.reward, state.done, state.pipeline_state.time, state.metrics)
+                pipeline = state.pipeline_state
+                return state, (
+                    state.obs,
+                    state.reward,
+                    state.done,
+                    pipeline.time,
+                    state.metrics,
+                    action,
+                    pipeline.ctrl,
+                )
 
             return jax.lax.scan(body, state, jax.random.split(key_actions, NUM_STEPS))
 
@@ -47,7 +56,7 @@ def short_rollout(name):
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_env_runs_in_jit_vmap_scan(name):
-    env, (_, (obs, reward, done, time, _)) = short_rollout(name)
+    env, (_, (obs, reward, done, time, *_)) = short_rollout(name)
     assert env.sim_dt == pytest.approx(SIM_DT)
     assert obs.shape == (NUM_STEPS, NUM_ENVS, env.observation_size)
     assert np.isfinite(np.asarray(obs)).all() and np.isfinite(np.asarray(reward)).all()
@@ -67,14 +76,14 @@ def test_env_runs_in_jit_vmap_scan(name):
     ],
 )
 def test_hard_coded_control_cost_is_removed(name, reward_of):
-    _, (_, (_, reward, _, _, metrics)) = short_rollout(name)
+    _, (_, (_, reward, _, _, metrics, *_)) = short_rollout(name)
     ctrl_key = "reward_quadctrl" if "reward_quadctrl" in metrics else "reward_ctrl"
     assert np.abs(np.asarray(metrics[ctrl_key])).min() > 1e-4  # the task did charge for the random actions
     np.testing.assert_allclose(np.asarray(reward), np.asarray(reward_of(metrics)), rtol=1e-6, atol=1e-6)
 
 
 def test_ant_has_no_control_cost():
-    _, (_, (_, reward, _, _, metrics)) = short_rollout("ant")
+    _, (_, (_, reward, _, _, metrics, *_)) = short_rollout("ant")
     assert np.all(np.asarray(metrics["reward_ctrl"]) == 0.0)
     expected = metrics["reward_forward"] + metrics["reward_survive"] + metrics["reward_contact"]
     np.testing.assert_allclose(np.asarray(reward), np.asarray(expected), rtol=1e-6, atol=1e-6)
@@ -162,13 +171,29 @@ def _mujoco_kv_for_dampratio(spec: mujoco.MjSpec, gears: np.ndarray, kp: float) 
             "hopper",
             lambda: mujoco.MjSpec.from_file(str(mjcf.epath.resource_path("brax") / "envs/assets/hopper.xml")),
         ),
+        (
+            "inverted_pendulum",
+            lambda: mujoco.MjSpec.from_file(
+                str(mjcf.epath.resource_path("brax") / "envs/assets/inverted_pendulum.xml")
+            ),
+        ),
     ],
 )
 def test_kd_matches_mujoco_dampratio(name, spec_of):
     env = make_env(name)
     kp, kd = env.pd_gains()
-    kv = _mujoco_kv_for_dampratio(spec_of(), env.joints.gear, kp=1.0)
-    np.testing.assert_allclose(env.joints.gear * kd, kv, rtol=1e-6)
+    kv = _mujoco_kv_for_dampratio(spec_of(), env.joints.torque_scale, kp=1.0)
+    np.testing.assert_allclose(env.joints.torque_scale * kd, kv, rtol=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_torque_scale_is_the_torque_per_unit_of_action(name):
+    """What the task's own step makes of an action: ctrl * gear = torque_scale * action (every range here is
+    symmetric). Brax's humanoids, inverted_pendulum and pusher rescale the action onto their ctrl range
+    (±0.4, ±3, ±2); left out of the gains, the humanoids' PD would be damped at 0.63 of critical, the pendulum
+    at 1.7 times."""
+    env, (_, (*_, action, ctrl)) = short_rollout(name)
+    np.testing.assert_allclose(ctrl * env.joints.gear, action * env.joints.torque_scale, rtol=1e-5, atol=1e-6)
 
 
 def test_kd_uses_inverse_inertia_diagonal_not_mass_diagonal():

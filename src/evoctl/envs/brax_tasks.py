@@ -34,6 +34,9 @@ class BraxTask:
     kwargs: tuple[tuple[str, object], ...] = ()  # extra constructor arguments (removing the control cost)
     reward_fn: RewardFn | None = None  # rebuilds the reward where the control cost is hard-coded
     description: str = ""
+    # The task's step maps the action onto the actuators' ctrl range (ranges other than ±1: the humanoids
+    # ±0.4, inverted_pendulum ±3, pusher ±2); the PD gains then count torque per unit of that mapped action.
+    rescales_action: bool = False
 
 
 class MJXSwimmer(swimmer.Swimmer):
@@ -66,15 +69,24 @@ BRAX_TASKS: dict[str, BraxTask] = {
     "ant": BraxTask(ant.Ant, NO_CTRL_COST, description="quadruped locomotion"),
     "halfcheetah": BraxTask(half_cheetah.Halfcheetah, NO_CTRL_COST, description="planar running"),
     "hopper": BraxTask(hopper.Hopper, NO_CTRL_COST, description="planar hopping"),
-    "humanoid": BraxTask(humanoid.Humanoid, NO_CTRL_COST, description="humanoid running"),
-    "humanoidstandup": BraxTask(
-        humanoidstandup.HumanoidStandup, reward_fn=_humanoidstandup_reward, description="humanoid getting up"
+    "humanoid": BraxTask(
+        humanoid.Humanoid, NO_CTRL_COST, description="humanoid running", rescales_action=True
     ),
-    "inverted_pendulum": BraxTask(inverted_pendulum.InvertedPendulum, description="cart-pole balance"),
+    "humanoidstandup": BraxTask(
+        humanoidstandup.HumanoidStandup,
+        reward_fn=_humanoidstandup_reward,
+        description="humanoid getting up",
+        rescales_action=True,
+    ),
+    "inverted_pendulum": BraxTask(
+        inverted_pendulum.InvertedPendulum, description="cart-pole balance", rescales_action=True
+    ),
     "inverted_double_pendulum": BraxTask(
         inverted_double_pendulum.InvertedDoublePendulum, description="double cart-pole balance"
     ),
-    "pusher": BraxTask(pusher.Pusher, reward_fn=_pusher_reward, description="7-DoF arm pushing a puck"),
+    "pusher": BraxTask(
+        pusher.Pusher, reward_fn=_pusher_reward, description="7-DoF arm pushing a puck", rescales_action=True
+    ),
     "reacher": BraxTask(reacher.Reacher, reward_fn=_reacher_reward, description="2-DoF arm reaching"),
     "swimmer": BraxTask(MJXSwimmer, NO_CTRL_COST, description="3-link swimmer"),
     "walker2d": BraxTask(walker2d.Walker2d, NO_CTRL_COST, description="planar walking"),
@@ -84,4 +96,4 @@ BRAX_TASKS: dict[str, BraxTask] = {
 def make_brax_task(name: str, options: EnvOptions) -> EvoEnv:
     task = BRAX_TASKS[name]
     env = task.env_cls(backend="mjx", n_frames=1, **dict(task.kwargs))
-    return EvoEnv(retime(env), name, options, task.reward_fn)
+    return EvoEnv(retime(env), name, options, task.reward_fn, task.rescales_action)

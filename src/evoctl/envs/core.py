@@ -79,6 +79,7 @@ class ActuatedJoints:
     range_low: np.ndarray  # [num_actuators] joint range (rad or m); ±pi where unlimited
     range_high: np.ndarray
     gear: np.ndarray  # [num_actuators] actuator gear g_j
+    torque_scale: np.ndarray  # [num_actuators] joint torque per unit of normalized action: g_j x ctrl slope
     reflected_inertia: np.ndarray  # [num_actuators] m_j = 1 / (M^-1)_jj at qpos0
     kp: np.ndarray  # [num_actuators]
     kd: np.ndarray  # [num_actuators]
@@ -98,7 +99,9 @@ def compute_reflected_inertia(mj_model: mujoco.MjModel, dof_adr: np.ndarray) -> 
 def compute_pd_gains(
     reflected_inertia: np.ndarray, gear: np.ndarray, kp: float = 1.0, dampratio: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Kp and Kd in normalized torque units (SPEC §4).
+    """Kp and Kd in normalized torque units (SPEC §4). `gear` is the joint torque per unit of normalized
+    action (`ActuatedJoints.torque_scale`): the actuator gear, times the task's ctrl range where its step
+    rescales the action onto it.
 
     The joint feels stiffness g*Kp and damping g*Kd, so critical damping g*Kd = 2*zeta*sqrt(g*Kp*m) gives
     Kd = 2*zeta*sqrt(Kp*m/g).
@@ -108,7 +111,12 @@ def compute_pd_gains(
     return kp_arr, kd
 
 
-def actuated_joints(mj_model: mujoco.MjModel, kp: float = 1.0, dampratio: float = 1.0) -> ActuatedJoints:
+def actuated_joints(
+    mj_model: mujoco.MjModel, kp: float = 1.0, dampratio: float = 1.0, rescales_action: bool = False
+) -> ActuatedJoints:
+    """rescales_action: the task's step maps the [-1, 1] action affinely onto each actuator's ctrl range
+    (Brax's humanoid, humanoidstandup, inverted_pendulum, pusher), so a unit of action is half the range's
+    span of ctrl; otherwise the action is the ctrl itself."""
     if np.any(mj_model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT):
         raise ValueError("every actuator must drive a joint (trntype mjTRN_JOINT)")
     joint_ids = mj_model.actuator_trnid[:, 0]
@@ -118,10 +126,17 @@ def actuated_joints(mj_model: mujoco.MjModel, kp: float = 1.0, dampratio: float 
     low = np.where(limited, mj_model.jnt_range[joint_ids, 0], UNLIMITED_JOINT_RANGE[0])
     high = np.where(limited, mj_model.jnt_range[joint_ids, 1], UNLIMITED_JOINT_RANGE[1])
     gear = mj_model.actuator_gear[:, 0].astype(np.float64)
+    ctrl_slope = 1.0
+    if rescales_action:
+        ctrl_low, ctrl_high = mj_model.actuator_ctrlrange.T.astype(np.float64)
+        ctrl_slope = (ctrl_high - ctrl_low) / 2.0
+    torque_scale = gear * ctrl_slope
     inertia = compute_reflected_inertia(mj_model, qvel_adr)
-    kp_arr, kd = compute_pd_gains(inertia, gear, kp, dampratio)
+    kp_arr, kd = compute_pd_gains(inertia, torque_scale, kp, dampratio)
     names = tuple(mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in joint_ids)
-    return ActuatedJoints(names, qpos_adr, qvel_adr, limited, low, high, gear, inertia, kp_arr, kd)
+    return ActuatedJoints(
+        names, qpos_adr, qvel_adr, limited, low, high, gear, torque_scale, inertia, kp_arr, kd
+    )
 
 
 RewardFn = Callable[[State], jax.Array]
@@ -135,12 +150,19 @@ class EvoEnv(Wrapper):
     the training wrappers do.
     """
 
-    def __init__(self, env: Env, name: str, options: EnvOptions, reward_fn: RewardFn | None = None):
+    def __init__(
+        self,
+        env: Env,
+        name: str,
+        options: EnvOptions,
+        reward_fn: RewardFn | None = None,
+        rescales_action: bool = False,
+    ):
         super().__init__(env)
         self.name = name
         self.options = options
         self._reward_fn = reward_fn
-        self.joints = actuated_joints(self.mj_model, options.kp, options.dampratio)
+        self.joints = actuated_joints(self.mj_model, options.kp, options.dampratio, rescales_action)
 
     @functools.cached_property
     def observation_size(self) -> int:
