@@ -132,3 +132,26 @@ def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_ru
         "train", *args[:-3], "seed=0", "resume=auto", "ppo.learning_rate=1e-3", args[-1], cwd=tmp_path
     )
     assert other.returncode != 0 and "ppo.learning_rate=0.001 (saved: 0.0003)" in other.stderr + other.stdout
+
+
+@pytest.mark.slow
+def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
+    run = tmp_path / "run"
+    done = evoctl("train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (run / "summary.json").unlink()
+    data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
+    data[0].write_bytes(data[0].read_bytes()[:100])
+
+    refused = evoctl("train", f"resume={run}", cwd=tmp_path)
+    output = refused.stderr + refused.stdout
+    assert refused.returncode != 0
+    assert f"checkpoint 2 of {run} is partial or corrupt" in output
+    assert f"move {run / 'checkpoints' / '2'} aside to resume from checkpoint 1" in output
+    assert "Traceback" not in output and "Event loop is closed" not in output
+    assert len(refused.stderr.splitlines()) < 30  # Orbax's own report of it is hundreds of lines
+
+    (run / "checkpoints" / "2").rename(tmp_path / "checkpoint-2-damaged")
+    resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert checkpoint.complete_steps(run) == [1, 2] and (run / "summary.json").is_file()

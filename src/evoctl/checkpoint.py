@@ -8,7 +8,12 @@ kill during a save leaves the previous step as the latest usable one.
 
 from __future__ import annotations
 
+import gc
 import json
+import logging
+import re
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +23,13 @@ import orbax.checkpoint as ocp
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_DIR = "checkpoints"
+# The layout of the saved state, in every checkpoint's meta. 1 (no "format" key): before PPO's reward
+# normalization, whose statistics (PPOState.return_normalizer, .return_trace) format 2 added.
+FORMAT = 2
+
+
+def format_of(meta: dict) -> int:
+    return int(meta.get("format", 1))
 
 
 def check_run_dir(run_dir: Path) -> None:
@@ -71,6 +83,7 @@ class RunCheckpointer:
 
     def save(self, step: int, state: Any, meta: dict) -> None:
         saveable = _to_saveable(state)
+        meta = {**meta, "format": FORMAT}
         args = ocp.args.Composite(state=ocp.args.StandardSave(saveable), meta=ocp.args.JsonSave(meta))
         self._manager.save(step, args=args, force=True)
         self._manager.wait_until_finished()
@@ -108,6 +121,85 @@ def restore_leaves(run_dir: Path, step: int) -> dict[str, Any]:
         state_args = ocp.args.StandardRestore(fallback_sharding=_this_device())
         restored = manager.restore(step, args=ocp.args.Composite(state=state_args))
         return {k: np.asarray(v) for k, v in restored["state"].items()}
+
+
+def brief_error(err: BaseException) -> str:
+    """One line about `err`: its root cause (Orbax wraps the informative TensorStore error), shortened."""
+    while err.__cause__ is not None:
+        err = err.__cause__
+    first = (str(err).strip().splitlines() or [""])[0].split(" See full TensorStore details")[0]
+    return f"{type(err).__name__}: {first[:300]}"
+
+
+ORBAX_READ_NOISE = ("_read_array_index_and_device_put", "in OCDBT database")
+
+
+def _is_orbax_read_noise(text: str, exc: BaseException | None) -> bool:
+    closed_loop = isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+    return closed_loop or any(marker in text for marker in ORBAX_READ_NOISE)
+
+
+# The pieces of the traceback each abandoned read prints ("Event loop is closed", from asyncio's
+# call_soon_threadsafe). The reading threads print at the same time, so the pieces interleave.
+_CLOSED_LOOP_PIECES = re.compile(
+    r"Traceback \(most recent call last\):|File \"[^\"]*asyncio/base_events\.py\", line \d+, in \w+"
+    r"|self\._check_closed\(\)|raise RuntimeError\('Event loop is closed'\)"
+    r"|RuntimeError: Event loop is closed|: Event loop is closed|RuntimeError"
+    r"|sys:1: RuntimeWarning: coroutine '_read_array_index_and_device_put' was never awaited"
+    r"|RuntimeWarning: Enable tracemalloc to get the object allocation traceback"
+)
+
+
+def is_closed_loop_noise(text: str) -> bool:
+    """Whether `text` is made only of pieces of "Event loop is closed" tracebacks (and whitespace)."""
+    return bool(text.strip()) and not _CLOSED_LOOP_PIECES.sub("", text).strip()
+
+
+class _NoiseFilteredStream:
+    """A text stream that drops writes of closed-loop traceback pieces, and the bare newlines after them.
+    Python prints a traceback through sys.stderr one piece per write, so the filter sees whole pieces."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._dropped = False
+
+    def write(self, text: str) -> int:
+        noise = is_closed_loop_noise(text) or (self._dropped and not text.strip())
+        self._dropped = noise
+        return len(text) if noise else self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def mute_read_failures() -> Callable[[], None]:
+    """Orbax reads a checkpoint's arrays concurrently. When one is corrupt it raises the first error, which
+    is reported, and closes its event loop; every other read then fails on its own, later, in TensorStore's
+    threads, each printing a traceback (unraisable exceptions, asyncio's "exception was never retrieved",
+    "Event loop is closed" through sys.stderr): hundreds of lines per corrupt checkpoint, some after the
+    restore has returned. Drops exactly those; returns the function that stops dropping them."""
+    unraisable_hook, stderr = sys.unraisablehook, sys.stderr
+
+    def hook(unraisable):
+        if not _is_orbax_read_noise(repr(unraisable.object), unraisable.exc_value):
+            unraisable_hook(unraisable)
+
+    class AsyncioFilter(logging.Filter):
+        def filter(self, record):
+            exc = record.exc_info[1] if record.exc_info else None
+            return not _is_orbax_read_noise(record.getMessage(), exc)
+
+    asyncio_filter = AsyncioFilter()
+    logging.getLogger("asyncio").addFilter(asyncio_filter)
+    sys.unraisablehook = hook
+    sys.stderr = _NoiseFilteredStream(stderr)
+
+    def unmute():
+        gc.collect()  # abandoned reads complain when collected: before the filters go
+        sys.unraisablehook, sys.stderr = unraisable_hook, stderr
+        logging.getLogger("asyncio").removeFilter(asyncio_filter)
+
+    return unmute
 
 
 def write_json(path: Path, data: dict) -> None:

@@ -8,6 +8,7 @@ Derived quantities are properties, never written back.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import typing
@@ -180,6 +181,26 @@ def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
     if unknown:
         raise ValueError(f"unknown config keys {sorted(unknown)}")
     return TrainConfig(**kwargs)
+
+
+# Keys added to the config after runs had been saved, with the value that reproduces those runs: a saved
+# config without the key ran without the feature.
+ADDED_KEYS: dict[tuple[str, ...], Any] = {("ppo", "normalize_reward"): False}
+
+
+def upgrade_saved_config(data: dict) -> dict:
+    """A run's saved config (config.yaml, a checkpoint's meta) with the keys added since it was written set
+    to the values it ran with, so that resuming or evaluating an older run does what it did."""
+    data = copy.deepcopy(dict(data))
+    for path, value in ADDED_KEYS.items():
+        node = data
+        for key in path[:-1]:
+            node = node.get(key)
+            if not isinstance(node, dict):
+                break
+        else:
+            node.setdefault(path[-1], value)
+    return data
 
 
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:

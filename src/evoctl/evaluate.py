@@ -29,11 +29,12 @@ import numpy as np
 import pandas as pd
 
 from evoctl import checkpoint, scores
-from evoctl.config import EnvConfig, TrainConfig, to_train_config
+from evoctl.checkpoint import brief_error
+from evoctl.config import EnvConfig, TrainConfig, to_train_config, upgrade_saved_config
 from evoctl.envs import EvoEnv, make_env
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.plots import plot_scores
-from evoctl.train import Trainer, TrainState
+from evoctl.train import Trainer, TrainState, restore_train_state
 
 log = logging.getLogger("evoctl.eval")
 
@@ -191,55 +192,11 @@ class RestoredRun:
     finished: bool
 
 
-def _brief(err: BaseException) -> str:
-    """One line about `err`: its root cause (Orbax wraps the informative TensorStore error), shortened."""
-    while err.__cause__ is not None:
-        err = err.__cause__
-    first = (str(err).strip().splitlines() or [""])[0].split(" See full TensorStore details")[0]
-    return f"{type(err).__name__}: {first[:300]}"
-
-
 def _fill_empty(template_leaf):
     """Orbax stores no zero-size leaves; `restore` hands back the abstract template's for them."""
     if isinstance(template_leaf, jax.ShapeDtypeStruct):
         return np.zeros(template_leaf.shape, template_leaf.dtype)
     return template_leaf
-
-
-ORBAX_READ_NOISE = ("_read_array_index_and_device_put", "in OCDBT database")
-
-
-def _is_orbax_read_noise(text: str, exc: BaseException | None) -> bool:
-    closed_loop = isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
-    return closed_loop or any(marker in text for marker in ORBAX_READ_NOISE)
-
-
-@contextlib.contextmanager
-def _muted_orbax_read_failures():
-    """Orbax reads a checkpoint's arrays concurrently. When one is corrupt it raises the first error, which
-    is reported, and closes its event loop; every other read then fails on its own, later, in TensorStore's
-    threads, each printing a traceback (unraisable exceptions, asyncio's "exception was never retrieved"):
-    hundreds of lines per corrupt checkpoint. Drop exactly those, for the whole evaluation."""
-    unraisable_hook = sys.unraisablehook
-
-    def hook(unraisable):
-        if not _is_orbax_read_noise(repr(unraisable.object), unraisable.exc_value):
-            unraisable_hook(unraisable)
-
-    class AsyncioFilter(logging.Filter):
-        def filter(self, record):
-            exc = record.exc_info[1] if record.exc_info else None
-            return not _is_orbax_read_noise(record.getMessage(), exc)
-
-    asyncio_filter = AsyncioFilter()
-    logging.getLogger("asyncio").addFilter(asyncio_filter)
-    sys.unraisablehook = hook
-    try:
-        yield
-    finally:
-        gc.collect()  # abandoned reads complain when collected: before the filters go
-        sys.unraisablehook = unraisable_hook
-        logging.getLogger("asyncio").removeFilter(asyncio_filter)
 
 
 def restore_run(run_dir: Path) -> RestoredRun:
@@ -248,26 +205,26 @@ def restore_run(run_dir: Path) -> RestoredRun:
     try:
         step = checkpoint.latest_step(run_dir)
     except Exception as err:
-        raise RunError(f"cannot list its checkpoints ({_brief(err)})") from err
+        raise RunError(f"cannot list its checkpoints ({brief_error(err)})") from err
     if step is None:
         raise RunError(f"no complete checkpoint under {run_dir / checkpoint.CHECKPOINT_DIR}")
     try:
         _, meta = checkpoint.restore(run_dir, step)
     except Exception as err:
         raise RunError(
-            f"checkpoint {step} is partial or corrupt: its meta does not read ({_brief(err)})"
+            f"checkpoint {step} is partial or corrupt: its meta does not read ({brief_error(err)})"
         ) from err
     try:
-        cfg = to_train_config(meta["config"])
+        cfg = to_train_config(upgrade_saved_config(meta["config"]))
         _, template = evaluation_trainer(cfg)
     except Exception as err:
-        raise RunError(f"checkpoint {step} has an incompatible config ({_brief(err)})") from err
+        raise RunError(f"checkpoint {step} has an incompatible config ({brief_error(err)})") from err
     try:
-        state, _ = checkpoint.restore(run_dir, step, template)
+        state, _ = restore_train_state(run_dir, step, template, meta)
     except Exception as err:
         gc.collect()  # let the other failed reads of this checkpoint report (muted) now
         raise RunError(
-            f"checkpoint {step} is partial or corrupt, or does not match its config ({_brief(err)})"
+            f"checkpoint {step} is partial or corrupt, or does not match its config ({brief_error(err)})"
         ) from err
     state = jax.tree.map(_fill_empty, state)
     return RestoredRun(run_dir, step, cfg, state, finished=step >= cfg.budget.sections)
@@ -441,7 +398,7 @@ def evaluate_runs(
             try:
                 frame = evaluate_run(run, args.episodes, args.seed)
             except Exception as err:
-                raise RunError(f"evaluation of checkpoint {run.step} failed ({_brief(err)})") from err
+                raise RunError(f"evaluation of checkpoint {run.step} failed ({brief_error(err)})") from err
         except RunError as err:
             skipped.append(f"{run_dir}: {err}")
             log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
@@ -516,7 +473,9 @@ def main(argv: Sequence[str]) -> None:
     if not run_dirs:
         raise SystemExit("evoctl eval: no run to evaluate")
     args.out.mkdir(parents=True, exist_ok=True)
-    with _muted_orbax_read_failures(), _reporting(args.out) as progress:
+    # Muted to the end of the process: a corrupt checkpoint's abandoned reads print until it exits.
+    checkpoint.mute_read_failures()
+    with _reporting(args.out) as progress:
         log.info(
             "%d run(s), %d episodes each, seed %d -> %s", len(run_dirs), args.episodes, args.seed, args.out
         )

@@ -31,7 +31,7 @@ from omegaconf import OmegaConf
 from evoctl import checkpoint, sharding
 from evoctl.algos import pgpe
 from evoctl.algos.ppo import PPO, PPOState
-from evoctl.config import TrainConfig, to_dict, to_train_config
+from evoctl.config import TrainConfig, to_dict, to_train_config, upgrade_saved_config
 from evoctl.controllers import make_controller
 from evoctl.envs import make_env
 from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
@@ -298,7 +298,47 @@ def _saved_config(run_dir: Path) -> TrainConfig:
         checkpoint.check_run_dir(run_dir)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
-    return to_train_config(OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE)))
+    saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
+    return to_train_config(upgrade_saved_config(saved))
+
+
+def restore_train_state(
+    run_dir: Path, step: int, template: TrainState, meta: dict | None = None
+) -> tuple[TrainState, dict]:
+    """(state, meta) of checkpoint `step`, from any checkpoint format. template: a TrainState, concrete or
+    abstract. A format-1 checkpoint (checkpoint.FORMAT) lacks PPO's reward statistics: they come from the
+    template; its run had them off (config.ADDED_KEYS)."""
+    if meta is None:
+        _, meta = checkpoint.restore(run_dir, step)
+    if checkpoint.format_of(meta) >= 2:
+        return checkpoint.restore(run_dir, step, template)
+    ppo = template.ppo
+    legacy = template.replace(ppo=ppo.replace(return_normalizer=None, return_trace=None))
+    state, meta = checkpoint.restore(run_dir, step, legacy)
+    restored = state.ppo.replace(return_normalizer=ppo.return_normalizer, return_trace=ppo.return_trace)
+    return state.replace(ppo=restored), meta
+
+
+def _restore_or_explain(run_dir: Path, step: int, template: TrainState) -> tuple[TrainState, dict]:
+    """restore_train_state, or a SystemExit naming the damaged checkpoint and the earlier ones to go
+    back to (Orbax's own account of a corrupt file runs to thousands of lines)."""
+    unmute = checkpoint.mute_read_failures()
+    try:
+        state_and_meta = restore_train_state(run_dir, step, template)
+        unmute()
+        return state_and_meta
+    except Exception as err:  # left muted: the failed reads go on printing for a while, and the run ends
+        earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
+        where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
+        advice = (
+            f"move {where} aside to resume from checkpoint {earlier[-1]} (complete: {earlier})"
+            if earlier
+            else "there is no earlier checkpoint to go back to"
+        )
+        raise SystemExit(
+            f"evoctl train: checkpoint {step} of {run_dir} is partial or corrupt, or does not match its "
+            f"config ({checkpoint.brief_error(err)}); {advice}"
+        ) from None
 
 
 def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path) -> None:
@@ -363,7 +403,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
     if start:
-        state, meta = checkpoint.restore(run_dir, start, state)
+        state, meta = _restore_or_explain(run_dir, start, state)
         counters = meta["counters"]
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
