@@ -36,6 +36,7 @@ def assert_same_checkpoint(run_a: Path, run_b: Path, step: int):
         (["env.obstacle_prob=0.5"], "env 'reacher1d' has no option obstacle_prob"),
         (["anneal.schedule=sideways"], "anneal.schedule='sideways'; valid: linear"),
         (["resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
+        (["+budget.x=3"], "unknown config key(s) budget.x; budget has: eval_episodes, hl_steps"),
     ],
 )
 def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message):

@@ -176,7 +176,18 @@ def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
             continue
         value = data[f.name]
         cls = typing.get_type_hints(TrainConfig)[f.name]
-        kwargs[f.name] = cls(**value) if dataclasses.is_dataclass(cls) else value
+        if dataclasses.is_dataclass(cls):
+            if not isinstance(value, dict):
+                raise ValueError(f"{f.name} must be a group of keys, got {value!r}")
+            known = {field.name for field in dataclasses.fields(cls)}
+            unknown_keys = sorted(set(value) - known)
+            if unknown_keys:
+                raise ValueError(
+                    f"unknown config key(s) {', '.join(f'{f.name}.{k}' for k in unknown_keys)}; "
+                    f"{f.name} has: {', '.join(sorted(known))}"
+                )
+            value = cls(**value)
+        kwargs[f.name] = value
     unknown = set(data) - {f.name for f in dataclasses.fields(TrainConfig)}
     if unknown:
         raise ValueError(f"unknown config keys {sorted(unknown)}")
