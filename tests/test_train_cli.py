@@ -140,6 +140,12 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     run = tmp_path / "run"
     done = evoctl("train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
+    again = evoctl("train", f"resume={run}", cwd=tmp_path, timeout=120)
+    assert again.returncode == 0
+    assert f"{run} is complete (resume={run}): nothing to do" in again.stderr + again.stdout
+    ignored = evoctl("train", f"resume={run}", "ppo.learning_rate=0.1", "seed=5", cwd=tmp_path, timeout=120)
+    assert ignored.returncode != 0
+    assert "these overrides would be ignored: ppo.learning_rate=0.1 seed=5" in ignored.stderr
     (run / "summary.json").unlink()
     data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
     data[0].write_bytes(data[0].read_bytes()[:100])
@@ -156,3 +162,9 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert checkpoint.complete_steps(run) == [1, 2] and (run / "summary.json").is_file()
+
+
+def test_resume_of_a_run_cannot_be_swept(tmp_path):
+    swept = evoctl("train", "-m", "seed=0,1", f"resume={tmp_path}", cwd=tmp_path, timeout=120)
+    assert swept.returncode != 0 and "cannot be swept" in swept.stderr and "resume=auto" in swept.stderr
+    assert "Traceback" not in swept.stderr

@@ -77,11 +77,24 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         return argv
     from evoctl.checkpoint import check_run_dir
 
+    if any(a in ("-m", "--multirun") for a in argv):
+        raise SystemExit(
+            f"evoctl train: resume={resume[-1]} continues one run and cannot be swept; to go on with a "
+            "sweep, relaunch its command with resume=auto (and the same hydra.sweep.dir)"
+        )
+    if not resume[-1]:
+        raise SystemExit("evoctl train: resume= needs a run directory (or auto)")
     run_dir = Path(resume[-1]).resolve()
     try:
         check_run_dir(run_dir)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
+    ignored = [a for a in argv if not a.startswith(("resume=", "hydra.", "devices="))]
+    if ignored:
+        raise SystemExit(
+            f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
+            f"would be ignored: {' '.join(ignored)} (only devices= and hydra.* may be given)"
+        )
     rest = [a for a in argv if not a.startswith("resume=")]
     return [*rest, f"resume={run_dir}", f"hydra.run.dir={run_dir}"]
 

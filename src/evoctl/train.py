@@ -382,9 +382,9 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         start = latest or 0
         if cfg.resume == AUTO_RESUME:
             _check_same_run(cfg, saved, run_dir)
-            if start >= saved.budget.sections and (run_dir / "summary.json").is_file():
-                log.info("%s is complete (resume=auto): nothing to do", run_dir)
-                return json.loads((run_dir / "summary.json").read_text())
+        if start >= saved.budget.sections and (run_dir / "summary.json").is_file():
+            log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
+            return json.loads((run_dir / "summary.json").read_text())
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
     else:
         if latest is not None:
