@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import jax
+import numpy as np
 import pandas as pd
 import pytest
 from evoctl_cli import run_evoctl
@@ -13,7 +14,15 @@ from evoctl_cli import run_evoctl
 from evoctl import checkpoint, scores
 from evoctl.config import AnnealConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env
-from evoctl.evaluate import UsageError, find_runs, make_random_rollout, method_name, parse_args
+from evoctl.evaluate import (
+    RANDOM_TORQUE_STREAM,
+    UsageError,
+    episode_keys,
+    find_runs,
+    make_random_rollout,
+    method_name,
+    parse_args,
+)
 
 EPISODES = 8
 RUNS = ("reacher1d-mlp-seed0", "reacher1d-pd-seed0", "reacher1d-torque-seed0")
@@ -276,7 +285,7 @@ def test_random_reference_is_a_random_torque_at_every_simulator_step():
     for key, got in zip(keys, returns, strict=True):
         sim = reset(key)  # the evaluation's start state for this episode key
         torques = jax.random.uniform(
-            jax.random.fold_in(key, 1), (24, env.action_size), minval=-1.0, maxval=1.0
+            jax.random.fold_in(key, RANDOM_TORQUE_STREAM), (24, env.action_size), minval=-1.0, maxval=1.0
         )
         assert len({float(t[0]) for t in torques}) == 24  # a fresh torque every simulator step
         total = 0.0
@@ -286,3 +295,14 @@ def test_random_reference_is_a_random_torque_at_every_simulator_step():
         assert float(sim.done) == 1.0  # the episode is exactly episode_sim_steps long
         assert float(got) == pytest.approx(total, rel=1e-5)
     assert float(returns[0]) != float(returns[1])
+
+
+def test_evaluation_keys_are_apart_from_the_training_seeds_keys():
+    """With partitionable threefry, split(PRNGKey(0), 128)[:3] would be training seed 0's own three keys
+    (PPO, low level, PGPE), and fold_in(key, 1) the bits Brax's reset draws the start state's noise from."""
+    training = {tuple(np.asarray(k)) for k in jax.random.split(jax.random.PRNGKey(0), 3)}
+    evaluation = {tuple(np.asarray(k)) for k in episode_keys(0, 128)}
+    assert not training & evaluation
+    key = episode_keys(0, 1)[0]
+    reset_keys = {tuple(np.asarray(k)) for k in jax.random.split(key, 3)}
+    assert tuple(np.asarray(jax.random.fold_in(key, RANDOM_TORQUE_STREAM))) not in reset_keys

@@ -187,6 +187,9 @@ def test_random_cache_round_trips_and_matches_on_every_key(tmp_path):
     assert scores.lookup_random(cache, "ant", options, 0, 8) is None
     path.write_text("something,else\n1,2\n")
     assert scores.read_random_cache(path).empty  # a foreign file is ignored, then rewritten
+    stale = cache.assign(reference="torques-v1")  # an older reference's values are not reused
+    stale.to_csv(path, index=False)
+    assert scores.read_random_cache(path).empty
 
 
 def test_table_has_envs_as_rows_methods_as_columns_and_the_best_in_bold(episodes):

@@ -2,10 +2,11 @@
 
 Each run's latest complete checkpoint is restored (both policies, and the config from the checkpoint's own
 meta), and `episodes` whole episodes are run as one jitted, vmapped batch, the high level at its mean action.
-Every run uses the same episode keys, split from `PRNGKey(seed)`, so methods meet the same start states. The
-random reference (a uniformly random normalized torque at every simulator step) uses those keys too and is
-cached in the output directory. `scores.py` does the arithmetic; this module finds, restores, rolls out and
-writes. A run that cannot be read is reported by name and skipped: one bad checkpoint does not lose a sweep.
+Every run uses the same episode keys, split from `eval_root_key(seed)`, so methods meet the same start
+states. The random reference (a uniformly random normalized torque at every simulator step) uses those
+keys too and is cached in the output directory. `scores.py` does the arithmetic; this module finds,
+restores, rolls out and writes. A run that cannot be read is reported by name and skipped: one bad
+checkpoint does not lose a sweep.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
              globs allowed (quote them), may be repeated
   episodes   evaluation episodes per checkpoint (positive int)
   out        output directory: episodes.csv, summary.csv, table.md, scores.png
-  seed       the evaluation seed: episode keys are split from PRNGKey(seed), the same for every run
+  seed       the evaluation seed: episode keys are split from it, the same for every run
   reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
              earlier summary.csv, to compare across sweeps
   overwrite  true to replace existing outputs in out
@@ -239,9 +240,7 @@ def evaluate_run(run: RestoredRun, episodes: int, seed: int) -> pd.DataFrame:
     trainer, _ = evaluation_trainer(run.cfg)
     alpha = jnp.float32(trainer.alpha(run.step / run.cfg.budget.sections))
     ppo_state = run.state.ppo
-    result = trainer.evaluate(
-        ppo_state, ppo_state.env_state.ll_params, alpha, jax.random.PRNGKey(seed), episodes
-    )
+    result = trainer.evaluate(ppo_state, ppo_state.env_state.ll_params, alpha, eval_root_key(seed), episodes)
     result = jax.device_get(result)
     return pd.DataFrame(
         {
@@ -258,6 +257,23 @@ def evaluate_run(run: RestoredRun, episodes: int, seed: int) -> pd.DataFrame:
     )
 
 
+# fold_in tags that give each use of a key its own stream. With threefry's partitionable mode (jax's
+# default) fold_in(key, i) equals split(key, n)[i], so a small tag could repeat bits the same key's
+# consumers already take (Brax's reset splits its key into 3).
+EVAL_STREAM = 0x45564C  # the evaluation's episode keys, apart from PRNGKey(seed)'s training uses
+RANDOM_TORQUE_STREAM = 0x524E44  # the random reference's torques, apart from the episode's reset
+
+
+def eval_root_key(seed: int) -> jax.Array:
+    """The key the evaluation's episode keys are split from (`Trainer.evaluate` splits it)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), EVAL_STREAM)
+
+
+def episode_keys(seed: int, episodes: int) -> jax.Array:
+    """[episodes, 2]: the evaluation's episode keys, the same for every run and the random reference."""
+    return jax.random.split(eval_root_key(seed), episodes)
+
+
 def make_random_rollout(env: EvoEnv):
     """keys [E, 2] -> {"return": [E], "violations": [E]}: per key one episode of `episode_sim_steps`
     simulator steps, each a uniformly random normalized torque [action_size] in [-1, 1]. The start state is
@@ -267,7 +283,8 @@ def make_random_rollout(env: EvoEnv):
 
     def episode(key):
         sim = env.reset(key)
-        torques = jax.random.uniform(jax.random.fold_in(key, 1), (steps, size), minval=-1.0, maxval=1.0)
+        key_torques = jax.random.fold_in(key, RANDOM_TORQUE_STREAM)
+        torques = jax.random.uniform(key_torques, (steps, size), minval=-1.0, maxval=1.0)
 
         def sim_step(carry, torque):
             sim, total, alive = carry
@@ -285,7 +302,7 @@ def compute_random_return(env_cfg: EnvConfig, seed: int, episodes: int) -> tuple
     """J_random: the mean return of the random reference over the evaluation's episode keys, and how many
     episodes went non-finite (left out of the mean)."""
     env = make_env(env_cfg.name, **env_cfg.overrides)
-    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    keys = episode_keys(seed, episodes)
     returns = np.asarray(jax.device_get(make_random_rollout(env)(keys)["return"]), np.float64)
     finite = np.isfinite(returns)
     return (float(returns[finite].mean()) if finite.any() else math.nan), int((~finite).sum())

@@ -35,7 +35,11 @@ SUMMARY_COLUMNS = (
 )
 # One row per env; the columns summary.csv also has, so an earlier summary.csv is a valid `reference=`.
 REFERENCE_COLUMNS = ("env", "random_return", "best_baseline_return")
-RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "mean_return")
+RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "reference", "mean_return")
+# Which random reference a cached J_random came from; rows of another are recomputed. "torques-v2": the
+# torques drawn from their own key stream (evaluate.RANDOM_TORQUE_STREAM), no longer from bits the start
+# state's noise also used.
+RANDOM_REFERENCE = "torques-v2"
 Z_95 = 1.959963984540054  # the standard normal's 97.5% quantile
 EVOCONTROL_PREFIX = "mlp"
 REFERENCE_METHOD = "(reference)"  # best_baseline_method when J_best came from a reference CSV without one
@@ -200,7 +204,7 @@ def read_random_cache(path: Path) -> pd.DataFrame:
         return empty
     if list(table.columns) != list(RANDOM_CACHE_COLUMNS):
         return empty
-    return table
+    return table[table["reference"] == RANDOM_REFERENCE].reset_index(drop=True)
 
 
 def lookup_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int) -> float | None:
@@ -222,7 +226,8 @@ def add_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episo
         & (cache["seed"] == seed)
         & (cache["episodes"] == episodes)
     )
-    row = pd.DataFrame([[env, env_options, seed, episodes, mean_return]], columns=list(RANDOM_CACHE_COLUMNS))
+    values = [env, env_options, seed, episodes, RANDOM_REFERENCE, mean_return]
+    row = pd.DataFrame([values], columns=list(RANDOM_CACHE_COLUMNS))
     parts = [part for part in (cache[keep], row) if not part.empty]
     return pd.concat(parts, ignore_index=True).sort_values(["env", "env_options", "seed", "episodes"])
 

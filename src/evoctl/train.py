@@ -291,6 +291,9 @@ def _run_dir() -> Path:
 
 
 AUTO_RESUME = "auto"
+# The final evaluation's episodes: a stream of PRNGKey(seed) apart from training's split into 3 (a large
+# fold_in tag; with partitionable threefry fold_in(key, i) == split(key, n)[i]).
+FINAL_EVAL_STREAM = 0x46494E
 
 
 def _saved_config(run_dir: Path) -> TrainConfig:
@@ -523,7 +526,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         state.ppo,
         state.ppo.env_state.ll_params,
         final_alpha,
-        jax.random.PRNGKey(cfg.seed + 10_000),
+        jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM),
         cfg.budget.eval_episodes,
     )
     summary = {
