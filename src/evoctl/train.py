@@ -471,7 +471,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 metrics_log.write(rows)
                 returns = [r["train/return"] for r in rows if np.isfinite(r["train/return"])]
                 chunk_return = float(np.mean(returns)) if returns else float("nan")
-                progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim / dt)
+                progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
             pgpe_state = state.pgpe
             if trainer.trainable:
                 alpha_pgpe = trainer.alpha((section + 1) / sections)
@@ -496,7 +496,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
                 metrics_log.write(rows)
                 progress.update(
-                    counters["sim_steps"], "pgpe", section, rows[-1]["train/pgpe/mean_fitness"], sim / dt
+                    counters["sim_steps"], "pgpe", section, rows[-1]["train/pgpe/mean_fitness"], sim, dt
                 )
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
