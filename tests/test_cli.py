@@ -21,6 +21,10 @@ def test_envs_lists_every_env_with_sizes_and_gains():
 def test_unknown_command_lists_the_valid_ones():
     result = evoctl("trian")
     assert result.returncode != 0 and "valid: train, eval, envs" in result.stderr
+    bare = evoctl()
+    assert bare.returncode != 0 and "usage: evoctl <command>" in bare.stderr
+    helped = evoctl("--help")
+    assert helped.returncode == 0 and "usage: evoctl <command>" in helped.stdout
 
 
 def test_train_prints_the_composed_config():

@@ -46,7 +46,7 @@ def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message
     assert result.returncode != 0
     assert message in result.stderr + result.stdout
     assert "Traceback" not in result.stderr
-    assert not (tmp_path / "run" / "checkpoints").exists()
+    assert not (tmp_path / "run").exists()  # nor a directory left that looks like a run
 
 
 def test_resume_of_a_directory_that_is_not_a_run(tmp_path):

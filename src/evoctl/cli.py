@@ -7,6 +7,7 @@ place that sees a DictConfig: it turns it into the frozen `TrainConfig` before a
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -49,11 +50,22 @@ def _train(argv: list[str]) -> None:
             train_cfg = to_train_config(cfg)
             make_mesh(train_cfg.devices)  # more devices than this machine has: say so before any work
         except ValueError as err:
+            _discard_unused_run_dir()
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
         run_training(train_cfg)
 
     sys.argv = ["evoctl train", *argv]
     train_app()
+
+
+def _discard_unused_run_dir() -> None:
+    """The job's directory, if Hydra made it for this refused config alone (nothing in it but Hydra's
+    `.hydra/` and the job's log): a rejected override should not leave a run-looking directory behind."""
+    from hydra.core.hydra_config import HydraConfig
+
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {".hydra", "train.log"}:
+        shutil.rmtree(run_dir, ignore_errors=True)
 
 
 CACHE_ENV = "EVOCTL_COMPILATION_CACHE"
@@ -136,7 +148,9 @@ COMMANDS = {"train": _train, "eval": _eval, "envs": _envs}
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] in ("-h", "--help", "help"):
+    if not argv:
+        raise SystemExit(USAGE)  # a command is needed: exit status 1, as for an unknown one
+    if argv[0] in ("-h", "--help", "help"):
         print(USAGE)
         return
     command, rest = argv[0], argv[1:]

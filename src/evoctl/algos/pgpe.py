@@ -58,21 +58,19 @@ class PGPEConfig:
     def __post_init__(self):
         if self.pop_size <= 0 or self.pop_size % 2 != 0:
             raise ValueError(
-                f"PGPEConfig.pop_size={self.pop_size!r}: must be a positive even integer "
+                f"pgpe.pop_size={self.pop_size!r}: must be a positive even integer "
                 "(symmetric sampling evaluates each noise direction as a +/- pair)"
             )
         for name in ("rollouts", "generations", "center_lr_decay_steps"):
             value = getattr(self, name)
             if value <= 0:
-                raise ValueError(f"PGPEConfig.{name}={value!r}: must be a positive integer")
+                raise ValueError(f"pgpe.{name}={value!r}: must be a positive integer")
         for name in ("center_lr", "stdev_lr", "init_stdev", "stdev_max_change"):
             value = getattr(self, name)
             if not value > 0:
-                raise ValueError(f"PGPEConfig.{name}={value!r}: must be > 0")
+                raise ValueError(f"pgpe.{name}={value!r}: must be > 0")
         if self.optimizer not in CENTER_OPTIMIZERS:
-            raise ValueError(
-                f"PGPEConfig.optimizer={self.optimizer!r}: must be one of {sorted(CENTER_OPTIMIZERS)}"
-            )
+            raise ValueError(f"pgpe.optimizer={self.optimizer!r}: must be one of {sorted(CENTER_OPTIMIZERS)}")
 
     @property
     def num_directions(self) -> int:
