@@ -8,6 +8,8 @@ safety_reacher's (`evoctl.envs.safety`).
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -47,7 +49,9 @@ def _cheetah_with_hurdle() -> mujoco.MjModel:
         objtype=mujoco.mjtObj.mjOBJ_SITE,
         objname="obstacle_zone",
     )
-    return spec.compile()
+    with warnings.catch_warnings():  # Brax's half_cheetah.xml sets the deprecated settotalmass
+        warnings.filterwarnings("ignore", message="compiler attribute 'settotalmass' is deprecated")
+        return spec.compile()
 
 
 class SafetyHalfcheetah(Halfcheetah):
