@@ -43,6 +43,15 @@ def check_run_dir(run_dir: Path) -> None:
         raise ValueError(f"resume={run_dir}: no complete checkpoint under {run_dir / CHECKPOINT_DIR}")
 
 
+def _not_read_only_notice(record: logging.LogRecord) -> bool:
+    """Orbax warns at every read-only manager, which is how evoctl lists and restores checkpoints."""
+    message = record.getMessage()
+    return not message.startswith(("CheckpointManagerOptions.read_only=True", "Given directory is read only"))
+
+
+logging.getLogger("absl").addFilter(_not_read_only_notice)
+
+
 def _manager(run_dir: Path, read_only: bool = False) -> ocp.CheckpointManager:
     options = ocp.CheckpointManagerOptions(max_to_keep=None, create=not read_only, read_only=read_only)
     return ocp.CheckpointManager((Path(run_dir) / CHECKPOINT_DIR).resolve(), options=options)

@@ -368,9 +368,15 @@ def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
     return keys
 
 
+def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
+    """MJX logs "Using JAX default device" (root logger, INFO) at every model it places: once per env."""
+    return not record.getMessage().startswith("Using JAX default device")
+
+
 def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary."""
     logging.getLogger("absl").setLevel(logging.WARNING)  # Orbax logs every file it writes at INFO
+    logging.getLogger().addFilter(_not_mjx_device_notice)
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
     run_dir.mkdir(parents=True, exist_ok=True)
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
