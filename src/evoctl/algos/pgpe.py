@@ -246,7 +246,9 @@ def generation_step(
 ) -> tuple[PGPEState, dict[str, jax.Array]]:
     """One generation, ask -> fitness_fn -> tell; a `lax.scan` body once cfg and fitness_fn are bound.
 
-    The fitness key is split off before `ask`, so `ask`'s sampling key stays evojax's own key chain.
+    The fitness key is split off the state's key first, and `ask` then draws from the rest the way evojax's
+    own `ask` does; so `ask` and `tell` alone match evojax's, but a run of generations here samples other
+    populations than `evojax.algo.PGPE(seed)` would (its key chain has no fitness split).
     """
     key, key_fitness = jax.random.split(state.key)
     state, population, aux = ask(cfg, state.replace(key=key))
