@@ -7,10 +7,18 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+import orbax.checkpoint as ocp  # noqa: E402
+import pytest  # noqa: E402
 
 from evoctl import checkpoint, sharding  # noqa: E402
-from evoctl.config import TrainConfig, to_dict, to_train_config, upgrade_saved_config  # noqa: E402
-from evoctl.train import Trainer, restore_train_state  # noqa: E402
+from evoctl.config import (  # noqa: E402
+    TrainConfig,
+    keys_added_since,
+    to_dict,
+    to_train_config,
+    upgrade_saved_config,
+)
+from evoctl.train import Trainer, _check_same_run, restore_train_state  # noqa: E402
 
 
 def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with():
@@ -20,18 +28,31 @@ def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with():
     assert "normalize_reward" not in saved["ppo"]  # not modified in place
     current = to_dict(TrainConfig())
     assert to_train_config(upgrade_saved_config(current)).ppo.normalize_reward is True
+    assert keys_added_since(saved) == {"ppo.normalize_reward"} and keys_added_since(current) == set()
 
 
-def test_a_format_1_checkpoint_restores_with_the_reward_statistics_from_the_template(tmp_path, monkeypatch):
+def test_resume_auto_takes_an_older_run_for_the_same_config(tmp_path):
+    """A sweep relaunched with resume=auto after the upgrade: today's default (normalize_reward true) is
+    not a difference from a run that could not have saved the key; a key it did save still is."""
+    saved = to_dict(TrainConfig())
+    del saved["ppo"]["normalize_reward"]
+    old_run = to_train_config(upgrade_saved_config(saved))
+    _check_same_run(TrainConfig(), old_run, tmp_path, keys_added_since(saved))
+    with pytest.raises(SystemExit, match="ppo.normalize_reward=True"):
+        _check_same_run(TrainConfig(), old_run, tmp_path, set())
+
+
+def test_a_format_1_checkpoint_restores_with_the_reward_statistics_from_the_template(tmp_path):
     cfg = TrainConfig()
     trainer = Trainer(cfg)
     state = trainer.init(jax.random.PRNGKey(3))
     legacy = state.replace(ppo=state.ppo.replace(return_normalizer=None, return_trace=None))
-    monkeypatch.setattr(checkpoint, "FORMAT", 1)
-    saver = checkpoint.RunCheckpointer(tmp_path)
-    saver.save(1, sharding.to_host(legacy), {"counters": {}})
-    saver.close()
-    monkeypatch.undo()
+    # As evoctl before formats wrote it: the state's leaves by position, and a meta without "format".
+    saveable = checkpoint._to_saveable(sharding.to_host(legacy))
+    args = ocp.args.Composite(state=ocp.args.StandardSave(saveable), meta=ocp.args.JsonSave({"counters": {}}))
+    with ocp.CheckpointManager((tmp_path / checkpoint.CHECKPOINT_DIR).resolve()) as manager:
+        manager.save(1, args=args)
+        manager.wait_until_finished()
 
     _, meta = checkpoint.restore(tmp_path, 1)
     assert checkpoint.format_of(meta) == 1
@@ -44,3 +65,8 @@ def test_a_format_1_checkpoint_restores_with_the_reward_statistics_from_the_temp
     np.testing.assert_array_equal(restored.ppo.env_state.obs, state.ppo.env_state.obs)
     np.testing.assert_array_equal(restored.ppo.return_trace, template.ppo.return_trace)
     assert restored.ppo.return_normalizer.var.shape == (1,)
+
+
+def test_a_checkpoint_of_a_newer_format_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="written by a newer evoctl"):
+        restore_train_state(tmp_path, 1, None, {"format": checkpoint.FORMAT + 1})

@@ -153,7 +153,7 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     refused = evoctl("train", f"resume={run}", cwd=tmp_path)
     output = refused.stderr + refused.stdout
     assert refused.returncode != 0
-    assert f"checkpoint 2 of {run} is partial or corrupt" in output
+    assert f"checkpoint 2 of {run} does not restore (" in output
     assert f"move {run / 'checkpoints' / '2'} aside to resume from checkpoint 1" in output
     assert "Traceback" not in output and "Event loop is closed" not in output
     assert len(refused.stderr.splitlines()) < 30  # Orbax's own report of it is hundreds of lines

@@ -13,6 +13,7 @@ import json
 import logging
 import re
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -149,32 +150,41 @@ def _is_orbax_read_noise(text: str, exc: BaseException | None) -> bool:
 
 
 # The pieces of the traceback each abandoned read prints ("Event loop is closed", from asyncio's
-# call_soon_threadsafe). The reading threads print at the same time, so the pieces interleave.
+# call_soon_threadsafe) in TensorStore's threads, which print at the same time, so the pieces interleave.
 _CLOSED_LOOP_PIECES = re.compile(
     r"Traceback \(most recent call last\):|File \"[^\"]*asyncio/base_events\.py\", line \d+, in \w+"
     r"|self\._check_closed\(\)|raise RuntimeError\('Event loop is closed'\)"
     r"|RuntimeError: Event loop is closed|: Event loop is closed|RuntimeError"
-    r"|sys:1: RuntimeWarning: coroutine '_read_array_index_and_device_put' was never awaited"
-    r"|RuntimeWarning: Enable tracemalloc to get the object allocation traceback"
+)
+# What the main thread prints of them at shutdown: whole lines, matched whole.
+_UNAWAITED_READ = re.compile(
+    r"\s*(sys:1: RuntimeWarning: coroutine '_read_array_index_and_device_put' was never awaited"
+    r"|RuntimeWarning: Enable tracemalloc to get the object allocation traceback)\s*"
 )
 
 
-def is_closed_loop_noise(text: str) -> bool:
-    """Whether `text` is made only of pieces of "Event loop is closed" tracebacks (and whitespace)."""
+def is_read_noise(text: str, main_thread: bool) -> bool:
+    """Whether a write of `text` to stderr is abandoned-read noise: from another thread, made only of
+    pieces of "Event loop is closed" tracebacks; from the main thread, only the unawaited-read warnings."""
+    if main_thread:
+        return bool(_UNAWAITED_READ.fullmatch(text))
     return bool(text.strip()) and not _CLOSED_LOOP_PIECES.sub("", text).strip()
 
 
 class _NoiseFilteredStream:
-    """A text stream that drops writes of closed-loop traceback pieces, and the bare newlines after them.
-    Python prints a traceback through sys.stderr one piece per write, so the filter sees whole pieces."""
+    """A text stream that drops `is_read_noise` writes, and other threads' bare newlines that follow them.
+    Python prints a traceback one piece per write, so the filter sees whole pieces; the main thread's own
+    output (evoctl's messages, a real traceback) is never dropped."""
 
     def __init__(self, stream):
         self._stream = stream
-        self._dropped = False
+        self._dropped = threading.local()
 
     def write(self, text: str) -> int:
-        noise = is_closed_loop_noise(text) or (self._dropped and not text.strip())
-        self._dropped = noise
+        main = threading.current_thread() is threading.main_thread()
+        after_noise = not main and getattr(self._dropped, "value", False) and not text.strip()
+        noise = is_read_noise(text, main) or after_noise
+        self._dropped.value = noise
         return len(text) if noise else self._stream.write(text)
 
     def __getattr__(self, name):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 USAGE = """usage: evoctl <command> [args]
@@ -58,13 +59,20 @@ def _train(argv: list[str]) -> None:
     train_app()
 
 
+_STARTED = time.time()
+
+
 def _discard_unused_run_dir() -> None:
     """The job's directory, if Hydra made it for this refused config alone (nothing in it but Hydra's
-    `.hydra/` and the job's log): a rejected override should not leave a run-looking directory behind."""
+    `.hydra/` and the job's log, all written by this process): a rejected override should not leave a
+    run-looking directory behind."""
     from hydra.core.hydra_config import HydraConfig
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    if run_dir.is_dir() and {p.name for p in run_dir.iterdir()} <= {".hydra", "train.log"}:
+    if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= {".hydra", "train.log"}:
+        return
+    files = [p for p in run_dir.rglob("*") if p.is_file()]
+    if all(p.stat().st_mtime >= _STARTED for p in files):  # all of it this process's
         shutil.rmtree(run_dir, ignore_errors=True)
 
 
@@ -101,11 +109,15 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         check_run_dir(run_dir)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
-    ignored = [a for a in argv if not a.startswith(("resume=", "hydra.", "devices="))]
+    ignored = [
+        a
+        for a in argv
+        if not a.startswith("-") and not a.lstrip("+").startswith(("resume=", "hydra.", "devices="))
+    ]
     if ignored:
         raise SystemExit(
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
-            f"would be ignored: {' '.join(ignored)} (only devices= and hydra.* may be given)"
+            f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
     rest = [a for a in argv if not a.startswith("resume=")]
     return [*rest, f"resume={run_dir}", f"hydra.run.dir={run_dir}"]

@@ -214,6 +214,20 @@ def upgrade_saved_config(data: dict) -> dict:
     return data
 
 
+def keys_added_since(data: dict) -> set[str]:
+    """The ADDED_KEYS (dotted) that the saved config `data` lacks: set by `upgrade_saved_config` to what the
+    run ran with, not chosen by whoever resumes it."""
+    missing = set()
+    for path in ADDED_KEYS:
+        node = data
+        for key in path:
+            if not isinstance(node, dict) or key not in node:
+                missing.add(".".join(path))
+                break
+            node = node[key]
+    return missing
+
+
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:
     """Plain, JSON/YAML-ready dict of a TrainConfig (tuples as lists)."""
     return OmegaConf.to_container(OmegaConf.create(dataclasses.asdict(cfg)))

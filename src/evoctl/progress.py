@@ -19,7 +19,8 @@ log = logging.getLogger("evoctl.progress")
 
 
 class ProgressReporter:
-    def __init__(self, total: int, done: int = 0, title: str = "train"):
+    def __init__(self, total: int, done: int = 0, title: str = "train", phases: tuple[str, ...] = ("ppo",)):
+        """phases: those the run has ("ppo", and "pgpe" where the low level trains)."""
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),
@@ -33,7 +34,9 @@ class ProgressReporter:
         self._task = self._progress.add_task(title, total=total, completed=done, status="compiling")
         self._title = title
         self._total = total
-        self._seen: set[str] = set()  # phases reported so far
+        self._phases = set(phases)
+        self._compiled: set[tuple[str, int]] = set()  # (phase, chunk steps) seen: compiled in this process
+        self._timed_phases: set[str] = set()
         self._timed_steps = 0
         self._timed_seconds = 0.0
 
@@ -48,22 +51,26 @@ class ProgressReporter:
         self, sim_steps: int, phase: str, section: int, value: float, steps: int, seconds: float
     ) -> None:
         """After a chunk of `steps` simulator steps that took `seconds`. The ETA is the steps left at the
-        mean rate of the chunks so far but each phase's first in this process, which include its
-        compilation; until both phases have a second chunk the ETA counts what it has, marked "~"."""
-        first = phase not in self._seen
-        self._seen.add(phase)
-        if not first:
+        mean rate of the chunks so far, leaving out each phase's first chunk of each size in this process
+        (it includes the compilation); marked "~" until every phase has a timed chunk."""
+        compiling = (phase, steps) not in self._compiled
+        self._compiled.add((phase, steps))
+        if not compiling:
+            self._timed_phases.add(phase)
             self._timed_steps += steps
             self._timed_seconds += seconds
         what = "return" if phase == "ppo" else "fitness"
         shown = f"{value:.3f}" if math.isfinite(value) else "n/a"
         rate = steps / max(seconds, 1e-9)
-        compiling = " (incl. compile)" if first else ""
-        status = f"{phase} s{section} {what} {shown} {rate / 1e3:.1f}k sim steps/s{compiling}"
+        status = f"{phase} s{section} {what} {shown} {rate / 1e3:.1f}k sim steps/s"
+        status += " (incl. compile)" if compiling else ""
         self._progress.update(self._task, completed=sim_steps, status=status)
         left = self._total - sim_steps
-        if self._timed_seconds > 0:
-            eta = f"{'~' * (len(self._seen) < 2)}{left * self._timed_seconds / self._timed_steps:.0f} s"
+        if not left:
+            eta = "0 s"
+        elif self._timed_seconds > 0:
+            rough = "~" * (not self._phases <= self._timed_phases)
+            eta = f"{rough}{left * self._timed_seconds / self._timed_steps:.0f} s"
         else:
-            eta = "after compilation" if left else "0 s"
+            eta = "after compilation"
         log.info("%s %5.1f%% %s | ETA %s", self._title, 100 * sim_steps / self._total, status, eta)

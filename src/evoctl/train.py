@@ -31,7 +31,7 @@ from omegaconf import OmegaConf
 from evoctl import checkpoint, sharding
 from evoctl.algos import pgpe
 from evoctl.algos.ppo import PPO, PPOState
-from evoctl.config import TrainConfig, to_dict, to_train_config, upgrade_saved_config
+from evoctl.config import TrainConfig, keys_added_since, to_dict, to_train_config, upgrade_saved_config
 from evoctl.controllers import make_controller
 from evoctl.envs import make_env
 from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
@@ -296,13 +296,14 @@ AUTO_RESUME = "auto"
 FINAL_EVAL_STREAM = 0x46494E
 
 
-def _saved_config(run_dir: Path) -> TrainConfig:
+def _saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
+    """The run's saved config, upgraded, and the keys the upgrade added (`config.keys_added_since`)."""
     try:
         checkpoint.check_run_dir(run_dir)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
-    return to_train_config(upgrade_saved_config(saved))
+    return to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
 
 
 def restore_train_state(
@@ -313,6 +314,11 @@ def restore_train_state(
     template; its run had them off (config.ADDED_KEYS)."""
     if meta is None:
         _, meta = checkpoint.restore(run_dir, step)
+    if checkpoint.format_of(meta) > checkpoint.FORMAT:
+        raise ValueError(
+            f"written by a newer evoctl (checkpoint format {checkpoint.format_of(meta)}; this one reads "
+            f"formats up to {checkpoint.FORMAT})"
+        )
     if checkpoint.format_of(meta) >= 2:
         return checkpoint.restore(run_dir, step, template)
     ppo = template.ppo
@@ -334,21 +340,23 @@ def _restore_or_explain(run_dir: Path, step: int, template: TrainState) -> tuple
         earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
         where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
         advice = (
-            f"move {where} aside to resume from checkpoint {earlier[-1]} (complete: {earlier})"
+            f"if it is damaged, move {where} aside to resume from checkpoint {earlier[-1]} "
+            f"(complete: {earlier})"
             if earlier
             else "there is no earlier checkpoint to go back to"
         )
         raise SystemExit(
-            f"evoctl train: checkpoint {step} of {run_dir} is partial or corrupt, or does not match its "
-            f"config ({checkpoint.brief_error(err)}); {advice}"
+            f"evoctl train: checkpoint {step} of {run_dir} does not restore "
+            f"({checkpoint.brief_error(err)}); {advice}"
         ) from None
 
 
-def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path) -> None:
+def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: set[str]) -> None:
     """resume=auto continues the run in its directory only if it is this config's run (but for `devices`,
-    this machine's): else stops, naming the keys that differ."""
+    this machine's, and the `added` keys, which an older run could not have saved): else stops, naming the
+    keys that differ."""
     ours, theirs = (to_dict(dataclasses.replace(c, resume=None, devices=None)) for c in (cfg, saved))
-    differ = _differing_keys(ours, theirs)
+    differ = [d for d in _differing_keys(ours, theirs) if d.split("=", 1)[0] not in added]
     if differ:
         raise SystemExit(
             f"evoctl train: resume=auto: {run_dir} holds a run of another config "
@@ -387,10 +395,10 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
     resuming = bool(cfg.resume) and (cfg.resume != AUTO_RESUME or latest is not None)
     if resuming:
-        saved = _saved_config(run_dir)
+        saved, added = _saved_config(run_dir)
         start = latest or 0
         if cfg.resume == AUTO_RESUME:
-            _check_same_run(cfg, saved, run_dir)
+            _check_same_run(cfg, saved, run_dir, added)
         if start >= saved.budget.sections and (run_dir / "summary.json").is_file():
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / "summary.json").read_text())
@@ -425,7 +433,10 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         + trainer.trainable * trainer.pgpe_sim_steps_per_section()
     )
     progress = ProgressReporter(
-        total_sim, done=counters["sim_steps"], title=f"{cfg.env.name}/{cfg.lowlevel.name}"
+        total_sim,
+        done=counters["sim_steps"],
+        title=f"{cfg.env.name}/{cfg.lowlevel.name}",
+        phases=("ppo", "pgpe") if trainer.trainable else ("ppo",),
     )
     t_run = time.perf_counter() - counters["wall_s"]
     log.info(

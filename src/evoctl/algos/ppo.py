@@ -49,8 +49,9 @@ _ADV_EPS = 1e-8
 class PPOConfig:
     """PPO hyperparameters; defaults are PureJaxRL's for Brax continuous control.
 
-    normalize_obs and normalize_reward are PureJaxRL's NORMALIZE_ENV: observations standardized by their
-    running statistics, rewards divided by the running standard deviation of each env's discounted return.
+    normalize_obs and normalize_reward are PureJaxRL's NORMALIZE_ENV (up to when statistics update):
+    observations standardized by their running statistics, rewards divided by the running standard
+    deviation of each env's discounted return.
     The latter keeps value targets near unit scale, which the value clipping (clip_eps in the value's own
     units) assumes: without it a critic for returns in the hundreds moves at most clip_eps per update.
     """
@@ -284,8 +285,9 @@ class PPO:
         return_normalizer = state.return_normalizer
         rewards = traj.reward
         if cfg.normalize_reward:
-            # Statistics first, then the scaling, as PureJaxRL's NormalizeVecReward: the first rollout is
-            # already scaled by its own spread.
+            # Statistics first, then the scaling, so the first rollout is already scaled by its own spread.
+            # PureJaxRL's NormalizeVecReward does the same per env step and resets the trace before adding
+            # an episode's last reward; here it is once per rollout, and the last reward counts.
             return_normalizer = update_normalizer(return_normalizer, returns.reshape(-1, 1))
             rewards = rewards / reward_scale(return_normalizer)
         batch = self._make_batch(state, traj, rewards, env_state.obs)
