@@ -168,3 +168,21 @@ def test_resume_of_a_run_cannot_be_swept(tmp_path):
     swept = evoctl("train", "-m", "seed=0,1", f"resume={tmp_path}", cwd=tmp_path, timeout=120)
     assert swept.returncode != 0 and "cannot be swept" in swept.stderr and "resume=auto" in swept.stderr
     assert "Traceback" not in swept.stderr
+
+
+def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
+    """A jitted chunk returned the state laid out as P() where the placed state had P('batch') on a
+    one-device mesh: a new signature, so the second chunk compiled the PPO phase again (21 s of a 123 s
+    paper-scale ant run on an H100). Four chunks of one size: one compilation."""
+    result = evoctl(
+        "train",
+        *SMOKE,
+        "lowlevel=pd",
+        "budget.ppo_chunks=4",
+        f"hydra.run.dir={tmp_path / 'run'}",
+        cwd=tmp_path,
+        env_extra={"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""},
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    output = result.stderr + result.stdout
+    assert output.count("Finished XLA compilation of jit(train_chunk)") == 1

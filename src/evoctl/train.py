@@ -450,6 +450,10 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         if trainer.trainable
         else "",
     )
+    # Every chunk starts from this layout. A jitted chunk's outputs on a one-device mesh come back laid out
+    # as P() where the placed state had P('batch'): the same bytes, but another signature, so the second
+    # chunk compiled the whole PPO phase again (H100, ant: 21 s of a 123 s run; CPU: 10 s).
+    ppo_shardings = sharding.ppo_state_shardings(state.ppo, trainer.mesh)
     with progress:
         for section in range(start, sections):
             alpha_ppo = trainer.alpha(section / sections)
@@ -458,6 +462,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
             for chunk in trainer.chunk_sizes:
                 t0 = time.perf_counter()
                 nan_before = float(ppo_state.env_state.nan_resets)
+                ppo_state = jax.device_put(ppo_state, ppo_shardings)
                 ppo_state, metrics = trainer.ppo.train_chunk(ppo_state, chunk)
                 jax.block_until_ready(ppo_state)
                 dt = time.perf_counter() - t0
