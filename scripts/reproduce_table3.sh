@@ -6,9 +6,12 @@
 #   scripts/reproduce_table3.sh --envs ant,safety_reacher --methods mlp,pd,torque
 #   scripts/reproduce_table3.sh --budget small --envs reacher1d   # the same protocol on a CPU, in minutes
 #
-# Cost on one GPU: each run is one `evoctl train` job; see docs/performance.md for the measured wall-clock of
-# a paper-scale run (the paper reports about an hour per run on an H100). 14 envs x 10 methods x 3 seeds is
-# 420 runs: pick subsets, or spread the sweep over a cluster with hydra/launcher=slurm_gpu (docs/scaling.md).
+# Cost on one GPU: each run is one `evoctl train` job. Measured on an H100 (docs/performance.md): a
+# paper-scale ant EvoControl run trains in 123 s with a cold compilation cache and 86 s warm (the paper
+# reports about an hour per run); the baselines skip PGPE, 97% of EvoControl's simulator steps, so they cost
+# mostly compilation. Other envs differ with their physics rate (humanoid is ~2.6x slower per step than ant).
+# 14 envs x 10 methods x 3 seeds is 420 runs, on the order of 5-10 GPU-hours: pick subsets, or spread the
+# sweep over a cluster with hydra/launcher=slurm_gpu (docs/scaling.md).
 set -euo pipefail
 
 envs="ant,halfcheetah,hopper,humanoid,humanoidstandup,inverted_pendulum,inverted_double_pendulum,pusher,reacher,swimmer,walker2d,reacher1d,safety_reacher,safety_halfcheetah"
