@@ -9,8 +9,9 @@
 # Cost on one GPU: each run is one `evoctl train` job. Measured on an H100 (docs/performance.md): a
 # paper-scale ant EvoControl run trains in 123 s with a cold compilation cache and 86 s warm (the paper
 # reports about an hour per run); the baselines skip PGPE, 97% of EvoControl's simulator steps, so they cost
-# mostly compilation. Other envs differ with their physics rate (humanoid is ~2.6x slower per step than ant).
-# 14 envs x 10 methods x 3 seeds is 420 runs, on the order of 5-10 GPU-hours: pick subsets, or spread the
+# mostly compilation. Other envs scale with their raw physics rate (hopper 2.0 M and halfcheetah 1.3 M steps/s
+# at 8192 envs against ant's 11.8 M: their PGPE takes ~5-7 min). 14 envs x 10 methods x 3 seeds is 420 runs,
+# roughly 10-20 GPU-hours (an estimate from those figures, not measured): pick subsets, or spread the
 # sweep over a cluster with hydra/launcher=slurm_gpu (docs/scaling.md).
 set -euo pipefail
 
