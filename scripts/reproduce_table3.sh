@@ -10,7 +10,7 @@
 # paper-scale ant EvoControl run trains in 123 s with a cold compilation cache and 86 s warm (the paper
 # reports about an hour per run); the baselines skip PGPE, 97% of EvoControl's simulator steps, so they cost
 # mostly compilation. Other envs scale with their raw physics rate (hopper 2.0 M and halfcheetah 1.3 M steps/s
-# at 8192 envs against ant's 11.8 M: their PGPE takes ~5-7 min). 14 envs x 10 methods x 3 seeds is 420 runs,
+# at 8192 envs against ant's 11.8 M: their PGPE takes ~4-7 min). 14 envs x 10 methods x 3 seeds is 420 runs,
 # roughly 10-20 GPU-hours (an estimate from those figures, not measured): pick subsets, or spread the
 # sweep over a cluster with hydra/launcher=slurm_gpu (docs/scaling.md).
 set -euo pipefail
