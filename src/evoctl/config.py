@@ -199,33 +199,29 @@ def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
 ADDED_KEYS: dict[tuple[str, ...], Any] = {("ppo", "normalize_reward"): False}
 
 
+def _holder(data: dict, path: tuple[str, ...]) -> dict | None:
+    """The dict of `data` that holds the key `path[-1]`, if the groups on the way there exist."""
+    node = data
+    for key in path[:-1]:
+        node = node.get(key) if isinstance(node, dict) else None
+    return node if isinstance(node, dict) else None
+
+
 def upgrade_saved_config(data: dict) -> dict:
     """A run's saved config (config.yaml, a checkpoint's meta) with the keys added since it was written set
     to the values it ran with, so that resuming or evaluating an older run does what it did."""
     data = copy.deepcopy(dict(data))
     for path, value in ADDED_KEYS.items():
-        node = data
-        for key in path[:-1]:
-            node = node.get(key)
-            if not isinstance(node, dict):
-                break
-        else:
-            node.setdefault(path[-1], value)
+        holder = _holder(data, path)
+        if holder is not None:
+            holder.setdefault(path[-1], value)
     return data
 
 
 def keys_added_since(data: dict) -> set[str]:
     """The ADDED_KEYS (dotted) that the saved config `data` lacks: set by `upgrade_saved_config` to what the
     run ran with, not chosen by whoever resumes it."""
-    missing = set()
-    for path in ADDED_KEYS:
-        node = data
-        for key in path:
-            if not isinstance(node, dict) or key not in node:
-                missing.add(".".join(path))
-                break
-            node = node[key]
-    return missing
+    return {".".join(path) for path in ADDED_KEYS if path[-1] not in (_holder(data, path) or {})}
 
 
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:

@@ -314,12 +314,13 @@ def restore_train_state(
     template; its run had them off (config.ADDED_KEYS)."""
     if meta is None:
         _, meta = checkpoint.restore(run_dir, step)
-    if checkpoint.format_of(meta) > checkpoint.FORMAT:
+    saved_format = checkpoint.format_of(meta)
+    if saved_format > checkpoint.FORMAT:
         raise ValueError(
-            f"written by a newer evoctl (checkpoint format {checkpoint.format_of(meta)}; this one reads "
-            f"formats up to {checkpoint.FORMAT})"
+            f"written by a newer evoctl (checkpoint format {saved_format}; this one reads formats up to "
+            f"{checkpoint.FORMAT})"
         )
-    if checkpoint.format_of(meta) >= 2:
+    if saved_format >= 2:
         return checkpoint.restore(run_dir, step, template)
     ppo = template.ppo
     legacy = template.replace(ppo=ppo.replace(return_normalizer=None, return_trace=None))
@@ -356,7 +357,7 @@ def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: 
     this machine's, and the `added` keys, which an older run could not have saved): else stops, naming the
     keys that differ."""
     ours, theirs = (to_dict(dataclasses.replace(c, resume=None, devices=None)) for c in (cfg, saved))
-    differ = [d for d in _differing_keys(ours, theirs) if d.split("=", 1)[0] not in added]
+    differ = _differing_keys(ours, theirs, skip=added)
     if differ:
         raise SystemExit(
             f"evoctl train: resume=auto: {run_dir} holds a run of another config "
@@ -365,13 +366,14 @@ def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: 
         )
 
 
-def _differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+def _differing_keys(a: dict, b: dict, prefix: str = "", skip: set[str] = frozenset()) -> list[str]:
+    """'key=ours (saved: theirs)' for each dotted key whose values differ, but those in `skip`."""
     keys = []
     for key in sorted(set(a) | set(b)):
         x, y = a.get(key), b.get(key)
         if isinstance(x, dict) and isinstance(y, dict):
-            keys += _differing_keys(x, y, f"{prefix}{key}.")
-        elif x != y:
+            keys += _differing_keys(x, y, f"{prefix}{key}.", skip)
+        elif x != y and f"{prefix}{key}" not in skip:
             keys.append(f"{prefix}{key}={x!r} (saved: {y!r})")
     return keys
 
@@ -450,10 +452,6 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         if trainer.trainable
         else "",
     )
-    # Every chunk starts from this layout. A jitted chunk's outputs on a one-device mesh come back laid out
-    # as P() where the placed state had P('batch'): the same bytes, but another signature, so the second
-    # chunk compiled the whole PPO phase again (H100, ant: 21 s of a 123 s run; CPU: 10 s).
-    ppo_shardings = sharding.ppo_state_shardings(state.ppo, trainer.mesh)
     with progress:
         for section in range(start, sections):
             alpha_ppo = trainer.alpha(section / sections)
@@ -462,7 +460,11 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
             for chunk in trainer.chunk_sizes:
                 t0 = time.perf_counter()
                 nan_before = float(ppo_state.env_state.nan_resets)
-                ppo_state = jax.device_put(ppo_state, ppo_shardings)
+                # Every chunk starts from the placed layout. On a one-device mesh a jitted chunk hands its
+                # state back laid out as P() where the placed state had P('batch'): the same bytes, but
+                # another signature, so the second chunk compiled the PPO phase again (H100, ant: 21 s of
+                # a 123 s run).
+                ppo_state = sharding.place_ppo_state(ppo_state, trainer.mesh)
                 ppo_state, metrics = trainer.ppo.train_chunk(ppo_state, chunk)
                 jax.block_until_ready(ppo_state)
                 dt = time.perf_counter() - t0
