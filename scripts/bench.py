@@ -22,6 +22,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import yaml
 
 
 def _timed(fn, *args):
@@ -83,7 +84,7 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
     def rollouts(ppo_state):
         def body(env_state, key):
             env_state, traj = ppo.rollout(ppo_state.replace(env_state=env_state), key)
-            return env_state, traj.reward.sum()
+            return env_state, (traj.done.sum(), (traj.done > 0).any(-1).sum())
 
         return jax.lax.scan(body, ppo_state.env_state, jax.random.split(ppo_state.key, updates))
 
@@ -91,11 +92,17 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
     compiled = rollouts.lower(state.ppo).compile()
     compile_s = time.perf_counter() - t0
     best_s = _best_time(compiled, state.ppo, repeats=repeats)
+    _, (dones, steps_with_a_done) = compiled(state.ppo)
+    hl_steps = updates * cfg.ppo.num_steps
     return {
         "batch": cfg.ppo.num_envs,
         "updates": updates,
         "sim_steps_per_s": updates * cfg.ppo.batch_size * trainer.bilevel.substeps / best_s,
         "compile_s": compile_s,
+        # How often the auto-reset runs: episodes ended per high-level step, and the share of high-level
+        # steps on which some env's episode ended.
+        "dones_per_hl_step": float(dones.sum()) / hl_steps,
+        "hl_steps_with_a_done": float(steps_with_a_done.sum()) / hl_steps,
     }
 
 
@@ -141,6 +148,14 @@ def main() -> None:
         "--no-raw",
         action="store_true",
         help="skip the raw physics (an A/B of evoctl's phases on one machine)",
+    )
+    parser.add_argument(
+        "--ppo-variant",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE[,KEY=VALUE]",
+        help="also time the PPO phase with these ppo.* values (repeatable), e.g. start_pool=false: an A/B "
+        "in one process",
     )
     parser.add_argument("--smoke", action="store_true", help="tiny CPU run: reacher1d, batch 32, 2 updates")
     parser.add_argument("--out", default="bench", help="output prefix: <out>.json and <out>.md")
@@ -194,6 +209,16 @@ def main() -> None:
             result[f"{phase}_ratio"] = (
                 result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
             )
+    result["ppo_variants"] = {}
+    for variant in args.ppo_variant:
+        overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
+        variant_cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **overrides))
+        variant_trainer = Trainer(variant_cfg)
+        variant_state = variant_trainer.init(jax.random.PRNGKey(0))
+        result["ppo_variants"][variant] = {
+            "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats),
+            "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),
+        }
     result["peak_memory_bytes"] = peak_memory_bytes()
 
     out = Path(args.out)
@@ -205,6 +230,11 @@ def main() -> None:
         ("PPO rollouts alone", result["ppo_rollouts"]),
         ("PPO phase", result["ppo_phase"]),
     ]
+    for variant, timed in result["ppo_variants"].items():
+        rows += [
+            (f"PPO rollouts alone, {variant}", timed["ppo_rollouts"]),
+            (f"PPO phase, {variant}", timed["ppo_phase"]),
+        ]
     lines = [
         f"{result['device_kind']} ({result['device']}), jax {result['jax']}, "
         f"env {args.env}, lowlevel {args.lowlevel}",
@@ -222,6 +252,15 @@ def main() -> None:
         if f"{phase}_ratio" in result:
             lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
     lines.append(f"PPO phase time in its rollouts: {result['ppo_rollout_share']:.1%} (the rest: GAE, SGD)")
+    rollouts = result["ppo_rollouts"]
+    lines.append(
+        f"PPO rollouts: {rollouts['dones_per_hl_step']:.1f} episodes end per high-level step; some env's "
+        f"ends on {rollouts['hl_steps_with_a_done']:.0%} of them"
+    )
+    for variant, timed in result["ppo_variants"].items():
+        if result["raw_ppo_batch"]:
+            ratio = timed["ppo_phase"]["sim_steps_per_s"] / result["raw_ppo_batch"]["sim_steps_per_s"]
+            lines.append(f"PPO / raw with {variant}: {ratio:.1%}")
     if result["peak_memory_bytes"]:
         lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")

@@ -7,7 +7,9 @@ from evoctl_cli import SCRIPTS, run_python
 
 def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
     out = tmp_path / "bench"
-    proc = run_python(str(SCRIPTS / "bench.py"), "--smoke", "--out", str(out))
+    proc = run_python(
+        str(SCRIPTS / "bench.py"), "--smoke", "--ppo-variant", "start_pool=false", "--out", str(out)
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(out.with_suffix(".json").read_text())
     assert result["env"] == "reacher1d"
@@ -22,3 +24,8 @@ def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
     table = out.with_suffix(".md").read_text()
     assert "PGPE / raw" in table and "PPO / raw" in table and "| PGPE phase | 32 |" in table
     assert "| PPO rollouts alone | 32 |" in table
+    # reacher1d's episodes (63 high-level steps) outlast the smoke's 2 rollouts of 10: no auto-reset
+    assert result["ppo_rollouts"]["dones_per_hl_step"] == result["ppo_rollouts"]["hl_steps_with_a_done"] == 0
+    variant = result["ppo_variants"]["start_pool=false"]
+    assert variant["ppo_phase"]["sim_steps_per_s"] > 0 and "| PPO phase, start_pool=false | 32 |" in table
+    assert "PPO / raw with start_pool=false" in table

@@ -95,9 +95,10 @@ def test_past_the_episode_end_what_callers_read_stays_frozen():
         np.testing.assert_array_equal(after.metrics[name], sim.metrics[name])
 
 
-def test_auto_reset_restarts_only_the_envs_that_ended():
+@pytest.mark.parametrize("start_pool", [False, True])
+def test_auto_reset_restarts_only_the_envs_that_ended(start_pool):
     env = make_env("inverted_pendulum")
-    vec = VecBiLevelEnv(BiLevelEnv(env, make_controller("torque", env)), num_envs=4)
+    vec = VecBiLevelEnv(BiLevelEnv(env, make_controller("torque", env)), num_envs=4, start_pool=start_pool)
     # two envs push hard (they fall), two hold still (they stay up)
     action = jnp.array([[1.0], [0.0], [1.0], [0.0]])
     state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
@@ -117,3 +118,34 @@ def test_auto_reset_restarts_only_the_envs_that_ended():
     assert (np.asarray(state.info["episode_return"])[done] > 0).all()
     # PPO bootstraps from the obs at the end, not from the reset's
     assert not np.allclose(np.asarray(state.info["final_obs"])[done], np.asarray(state.obs)[done])
+
+
+def test_the_start_pool_gives_each_episode_its_own_start_and_is_drawn_only_when_one_is_reused():
+    env = make_env("inverted_pendulum")
+    bilevel = BiLevelEnv(env, make_controller("torque", env))
+    pooled, plain = (VecBiLevelEnv(bilevel, num_envs=4, start_pool=p) for p in (True, False))
+    # pushes of different strengths: the envs fall at different high-level steps, again and again
+    action = jnp.array([[1.0], [0.6], [-0.8], [0.3]])
+    step_pooled, step_plain = jax.jit(pooled.step), jax.jit(plain.step)
+    state, reference = jax.jit(pooled.reset)(jax.random.PRNGKey(0)), jax.jit(plain.reset)(jax.random.PRNGKey(0))
+    used = np.ones(4, bool)  # the pool starts empty
+    draws = first_starts = 0
+    starts_seen = []
+    for _ in range(40):
+        before = state
+        state = step_pooled(state, action)
+        done = np.asarray(state.done) > 0
+        drawn = not np.array_equal(state.starts.obs, before.starts.obs)
+        assert drawn == bool((done & used).any())  # drawn exactly when a done env's start is spent
+        used = np.zeros(4, bool) if drawn else used
+        used |= done
+        draws += drawn
+        starts_seen += [tuple(np.round(np.asarray(state.obs)[i], 6)) for i in np.flatnonzero(done)]
+        if not first_starts:  # up to the first done step the two envs are the same, resets included
+            reference = step_plain(reference, action)
+            np.testing.assert_array_equal(state.obs, reference.obs)
+            first_starts = int(done.any())
+        np.testing.assert_array_equal(np.asarray(state.sim.info["steps"])[done], 0)
+    steps_with_a_reset = len(starts_seen)
+    assert steps_with_a_reset > 12 and 2 <= draws < steps_with_a_reset
+    assert len(set(starts_seen)) == len(starts_seen)  # no start used twice

@@ -21,14 +21,32 @@ from evoctl.config import (  # noqa: E402
 from evoctl.train import Trainer, _check_same_run, restore_train_state  # noqa: E402
 
 
-def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with():
+@pytest.mark.parametrize("key", ["normalize_reward", "start_pool"])
+def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with(key):
     saved = to_dict(TrainConfig())
-    del saved["ppo"]["normalize_reward"]
-    assert to_train_config(upgrade_saved_config(saved)).ppo.normalize_reward is False
-    assert "normalize_reward" not in saved["ppo"]  # not modified in place
+    del saved["ppo"][key]
+    assert getattr(to_train_config(upgrade_saved_config(saved)).ppo, key) is False
+    assert key not in saved["ppo"]  # not modified in place
     current = to_dict(TrainConfig())
-    assert to_train_config(upgrade_saved_config(current)).ppo.normalize_reward is True
-    assert keys_added_since(saved) == {"ppo.normalize_reward"} and keys_added_since(current) == set()
+    assert getattr(to_train_config(upgrade_saved_config(current)).ppo, key) is True
+    assert keys_added_since(saved) == {f"ppo.{key}"} and keys_added_since(current) == set()
+
+
+def test_a_format_2_run_restores_without_a_start_pool(tmp_path):
+    """Format 2 predates ppo.start_pool: its config upgrades to start_pool=false, whose env state (and so
+    the template) has no pool, the state format 2 saved."""
+    saved = to_dict(TrainConfig())
+    del saved["ppo"]["start_pool"]
+    trainer = Trainer(to_train_config(upgrade_saved_config(saved)))
+    state = trainer.init(jax.random.PRNGKey(3))
+    assert state.ppo.env_state.starts is None and state.ppo.env_state.starts_used is None
+    ckpt = checkpoint.RunCheckpointer(tmp_path)
+    ckpt.save(1, sharding.to_host(state), {"counters": {}})
+    ckpt.close()
+    # the meta as format 2 wrote it
+    restored, _ = restore_train_state(tmp_path, 1, trainer.init(jax.random.PRNGKey(0)), {"format": 2})
+    np.testing.assert_array_equal(restored.ppo.env_state.obs, state.ppo.env_state.obs)
+    assert restored.ppo.env_state.starts is None
 
 
 def test_resume_auto_takes_an_older_run_for_the_same_config(tmp_path):

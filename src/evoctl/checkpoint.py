@@ -25,8 +25,9 @@ import orbax.checkpoint as ocp
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_DIR = "checkpoints"
 # The layout of the saved state, in every checkpoint's meta. 1 (no "format" key): before PPO's reward
-# normalization, whose statistics (PPOState.return_normalizer, .return_trace) format 2 added.
-FORMAT = 2
+# normalization, whose statistics (PPOState.return_normalizer, .return_trace) format 2 added. 3: the env
+# state may hold a start pool (VecState.starts, .starts_used; ppo.start_pool), which format 2's never does.
+FORMAT = 3
 
 
 def format_of(meta: dict) -> int:

@@ -196,7 +196,7 @@ def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
 
 # Keys added to the config after runs had been saved, with the value that reproduces those runs: a saved
 # config without the key ran without the feature.
-ADDED_KEYS: dict[tuple[str, ...], Any] = {("ppo", "normalize_reward"): False}
+ADDED_KEYS: dict[tuple[str, ...], Any] = {("ppo", "normalize_reward"): False, ("ppo", "start_pool"): False}
 
 
 def _holder(data: dict, path: tuple[str, ...]) -> dict | None:

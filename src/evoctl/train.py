@@ -102,7 +102,7 @@ class Trainer:
 
     @functools.cached_property
     def vec_env(self) -> VecBiLevelEnv:
-        return VecBiLevelEnv(self.bilevel, self.cfg.ppo.num_envs)
+        return VecBiLevelEnv(self.bilevel, self.cfg.ppo.num_envs, start_pool=self.cfg.ppo.start_pool)
 
     @functools.cached_property
     def mesh(self) -> jax.sharding.Mesh:

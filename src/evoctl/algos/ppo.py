@@ -71,6 +71,8 @@ class PPOConfig:
     hidden_sizes: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
     normalize_reward: bool = True
+    # The PPO env batch's auto-resets draw from a pool of fresh starts (VecBiLevelEnv.start_pool).
+    start_pool: bool = True
 
     def __post_init__(self):
         # YAML and OmegaConf hand sequences over as lists; a list field would make the config unhashable

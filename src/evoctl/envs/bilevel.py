@@ -123,6 +123,10 @@ class VecState:
     ll_params: Any  # the low-level parameters, shared by all envs
     alpha: jax.Array  # [] the PD share of the low-level torque
     nan_resets: jax.Array  # [] running count of envs reset because of NaN
+    # With a start pool (VecBiLevelEnv.start_pool), else None: one fresh start per env [N, ...] and
+    # starts_used [N], 1 where that start has been taken since the pool was last drawn.
+    starts: State | None = None
+    starts_used: jax.Array | None = None
 
 
 def _is_nan_state(sim: State, reward: jax.Array) -> jax.Array:
@@ -136,10 +140,20 @@ def _is_nan_state(sim: State, reward: jax.Array) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class VecBiLevelEnv:
-    """`num_envs` bi-level envs in lock step with auto-reset (fresh random start per episode)."""
+    """`num_envs` bi-level envs in lock step with auto-reset (fresh random start per episode).
+
+    start_pool: where the fresh starts come from. False: the env's `reset` for every env, on every
+    high-level step where some env is done. True: from a pool of one start per env, drawn (every env's
+    `reset`, in one batch) only when an env is done whose start has already been taken since the last draw.
+    Each episode still begins at a start of its own, from the same per-env key stream; on tasks whose
+    episodes end at any step (ant, hopper, humanoid...: some env of 1024 is done on nearly every high-level
+    step) it computes the resets once per shortest episode instead of once per high-level step. A reset is
+    an MJX forward pass, about a simulator step's cost, so on those tasks it saves up to 1 step in 17.
+    """
 
     bilevel: BiLevelEnv
     num_envs: int
+    start_pool: bool = False
 
     def reset(self, key: jax.Array, ll_params: Any = None, alpha: float = 1.0) -> VecState:
         key, key_reset = jax.random.split(key)
@@ -164,6 +178,10 @@ class VecBiLevelEnv:
             ll_params=ll_params if ll_params is not None else {},
             alpha=jnp.asarray(alpha, jnp.float32),
             nan_resets=jnp.zeros(()),
+            # The pool starts empty (every start taken): the first step with a done env draws it, from
+            # that step's reset keys, which is where the pool-less reset draws its starts.
+            starts=sim if self.start_pool else None,
+            starts_used=jnp.ones(self.num_envs) if self.start_pool else None,
         )
 
     def step(self, state: VecState, hl_action: jax.Array) -> VecState:
@@ -181,10 +199,21 @@ class VecBiLevelEnv:
         violations = sim.metrics.get("violations", jnp.zeros(self.num_envs))
 
         keys, keys_reset = jnp.moveaxis(jax.vmap(jax.random.split)(state.keys), 1, 0)
-        # The resets (a forward pass per env and a select of the whole state) run only on the high-level
-        # steps where some env is done: for tasks without early termination, one step in 63.
-        auto_reset = lambda sim: select(done > 0, jax.vmap(self.bilevel.env.reset)(keys_reset), sim)
-        sim = jax.lax.cond(jnp.any(done > 0), auto_reset, lambda sim: sim, sim)
+        fresh = lambda: jax.vmap(self.bilevel.env.reset)(keys_reset)
+        starts, starts_used = state.starts, state.starts_used
+        if self.start_pool:
+            starts, starts_used = jax.lax.cond(
+                jnp.any((done > 0) & (starts_used > 0)),
+                lambda: (fresh(), jnp.zeros_like(starts_used)),
+                lambda: (starts, starts_used),
+            )
+            starts_used = jnp.maximum(starts_used, done)
+            restart = lambda sim: select(done > 0, starts, sim)
+        else:
+            restart = lambda sim: select(done > 0, fresh(), sim)
+        # The resets (a select of the whole state, and without the pool a forward pass per env) run only on
+        # the high-level steps where some env is done: for tasks without early termination, one step in 63.
+        sim = jax.lax.cond(jnp.any(done > 0), restart, lambda sim: sim, sim)
         info = {
             "truncation": truncation,
             "final_obs": final_obs,
@@ -201,6 +230,8 @@ class VecBiLevelEnv:
             episode_return=jnp.where(done > 0, 0.0, episode_return),
             keys=keys,
             nan_resets=state.nan_resets + nan.sum(),
+            starts=starts,
+            starts_used=starts_used,
         )
 
 
