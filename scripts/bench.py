@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gzip
 import json
 import time
 from pathlib import Path
@@ -75,9 +76,8 @@ def pgpe_phase(trainer, state, repeats: int) -> dict:
     }
 
 
-def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
-    """The PPO phase's rollouts alone: `updates` rollouts of the current policy, no GAE, SGD or normalizer."""
-    cfg = trainer.cfg
+def _compiled_rollouts(trainer, state, updates: int):
+    """The PPO phase's rollouts alone, compiled: ppo_state -> (env_state, (dones, steps with a done))."""
     ppo = trainer.ppo
 
     @jax.jit
@@ -88,8 +88,14 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
 
         return jax.lax.scan(body, ppo_state.env_state, jax.random.split(ppo_state.key, updates))
 
+    return rollouts.lower(state.ppo).compile()
+
+
+def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
+    """The PPO phase's rollouts alone: `updates` rollouts of the current policy, no GAE, SGD or normalizer."""
+    cfg = trainer.cfg
     t0 = time.perf_counter()
-    compiled = rollouts.lower(state.ppo).compile()
+    compiled = _compiled_rollouts(trainer, state, updates)
     compile_s = time.perf_counter() - t0
     best_s = _best_time(compiled, state.ppo, repeats=repeats)
     _, (dones, steps_with_a_done) = compiled(state.ppo)
@@ -124,6 +130,64 @@ def ppo_phase(trainer, state, updates: int, repeats: int) -> dict:
     }
 
 
+def profile_ppo_rollouts(trainer, state, updates: int, trace_dir: Path, top: int = 30) -> list[str]:
+    """One call of the PPO rollouts under the JAX profiler (a Perfetto trace in trace_dir) -> Markdown lines:
+    the device's busy share of the traced span, and its `top` ops by total time, per high-level step."""
+    compiled = _compiled_rollouts(trainer, state, updates)
+    jax.block_until_ready(compiled(state.ppo))
+    with jax.profiler.trace(str(trace_dir), create_perfetto_trace=True):
+        jax.block_until_ready(compiled(state.ppo))
+    traces = sorted(trace_dir.rglob("perfetto_trace.json.gz"))
+    if not traces:
+        return [f"no Perfetto trace under {trace_dir}"]
+    events = json.loads(gzip.decompress(traces[-1].read_bytes()))["traceEvents"]
+    names = {
+        e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e["name"] == "process_name"
+    }
+    device = [pid for pid, name in names.items() if "GPU" in name or "TPU" in name]
+    where = set(device) or set(names)  # a CPU run: every process (the host's XLA ops)
+    threads = {
+        (e["pid"], e["tid"]): e["args"]["name"]
+        for e in events
+        if e.get("ph") == "M" and e["name"] == "thread_name" and e["pid"] in where
+    }
+    # A GPU's kernels are on its "Stream #..." lines; its "XLA Modules" and "XLA Ops" lines span them.
+    streams = {key for key, name in threads.items() if name.startswith("Stream")}
+    ops = [
+        e
+        for e in events
+        if e.get("ph") == "X"
+        and e["pid"] in where
+        and (not streams or (e["pid"], e["tid"]) in streams)
+        and e.get("dur", 0) > 0
+    ]
+    if not ops:
+        return ["the trace holds no timed ops"]
+    span = max(e["ts"] + e["dur"] for e in ops) - min(e["ts"] for e in ops)
+    busy, end = 0.0, float("-inf")  # the union of the ops' intervals
+    for e in sorted(ops, key=lambda e: e["ts"]):
+        start, stop = max(e["ts"], end), e["ts"] + e["dur"]
+        busy, end = busy + max(stop - start, 0.0), max(end, stop)
+    totals: dict[str, list[float]] = {}
+    for e in ops:
+        total = totals.setdefault(e["name"], [0, 0.0])
+        total[0] += 1
+        total[1] += e["dur"]
+    hl_steps = updates * trainer.cfg.ppo.num_steps
+    lines = [
+        f"PPO rollouts under the profiler ({', '.join(names[p] for p in sorted(where))}): "
+        f"{len(ops)} ops over {span / 1e3:.1f} ms, busy {busy / span:.1%} of it; {hl_steps} high-level steps "
+        f"(x {trainer.bilevel.substeps} simulator steps)",
+        "",
+        "| op | calls per high-level step | µs per call | share of busy time |",
+        "|---|---:|---:|---:|",
+    ]
+    for name, (count, dur) in sorted(totals.items(), key=lambda kv: -kv[1][1])[:top]:
+        label = name if len(name) <= 60 else name[:57] + "..."
+        lines.append(f"| `{label}` | {count / hl_steps:.1f} | {dur / count:.1f} | {dur / busy:.1%} |")
+    return lines
+
+
 def peak_memory_bytes() -> int | None:
     stats = jax.devices()[0].memory_stats() or {}
     return stats.get("peak_bytes_in_use")
@@ -156,6 +220,11 @@ def main() -> None:
         metavar="KEY=VALUE[,KEY=VALUE]",
         help="also time the PPO phase with these ppo.* values (repeatable), e.g. start_pool=false: an A/B "
         "in one process",
+    )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also trace one call of the PPO rollouts: <out>_trace/ (Perfetto) and <out>_profile.md",
     )
     parser.add_argument("--smoke", action="store_true", help="tiny CPU run: reacher1d, batch 32, 2 updates")
     parser.add_argument("--out", default="bench", help="output prefix: <out>.json and <out>.md")
@@ -220,8 +289,12 @@ def main() -> None:
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),
         }
     result["peak_memory_bytes"] = peak_memory_bytes()
-
     out = Path(args.out)
+    if args.profile:
+        trace = Path(f"{out}_trace")
+        profile = profile_ppo_rollouts(trainer, trainer.init(jax.random.PRNGKey(0)), args.ppo_updates, trace)
+        Path(f"{out}_profile.md").write_text("\n".join(profile) + "\n")
+
     out.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
     rows = [
         ("raw physics", result["raw_pgpe_batch"]),

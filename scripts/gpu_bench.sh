@@ -8,11 +8,13 @@
 #   BASELINE_SRC=old/src bash scripts/gpu_bench.sh   # also an older tree's phases, for a before/after
 #   QUICK=1 BUDGET_S=330 bash scripts/gpu_bench.sh   # a short call: the paper-scale run, then bench.py (no cache)
 #
-# 1. scripts/bench.py (raw physics, PGPE and PPO phases, ratios, compile times, memory), persistent cache cold
+# 1. scripts/bench.py (raw physics, PGPE and PPO phases, ratios, compile times, memory, and a profile of the
+#    PPO rollouts: bench_$ENV_profile.md), persistent cache cold
 # 2. a paper-scale `evoctl train env=$ENV lowlevel=mlp` (wall_s in its summary.json), cache cold
 # 3. BASELINE_SRC's phases (bench.py --no-raw), when given
-# 4. the same training at seed 1: the persistent cache warm
-# 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# 4. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# 5. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
+# 6. the same training at seed 1: the persistent cache warm
 #
 # Everything is written under W (WORK, or a fresh scratch folder); $OUT gets a few files, since the device
 # machine returns at most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less
@@ -34,18 +36,20 @@ if [ -n "${QUICK:-}" ]; then  # a short call: the paper-scale run first (its met
   step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
   step bench 60 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV"
 else
-  step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE"
+  step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE" \
+    --profile
   step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
   if [ -n "${BASELINE_SRC:-}" ]; then
     step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
       "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
   fi
-  step train_warm 60 "${train[@]}" seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
   step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
     "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
+  step bench_pd 60 "$PY" scripts/bench.py --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd"
+  step train_warm 60 "${train[@]}" seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
 fi
 cat "$W"/*.md 2>/dev/null
 grep -h '"wall_s"\|"eval/return"' "$W"/runs/*/summary.json 2>/dev/null
-cat "$W"/gpu.txt; cp "$W"/bench_*.md "$W"/bench_*.json "$OUT"/ 2>/dev/null
-tar czf "$OUT/gpu_bench.tgz" --exclude=checkpoints -C "$W" .
+cat "$W"/gpu.txt; cp "$W"/bench_*.md "$OUT"/ 2>/dev/null  # the JSON is in the .tgz (8 files come back)
+tar czf "$OUT/gpu_bench.tgz" --exclude=checkpoints --exclude='*_trace' -C "$W" .
 ls "$OUT"
