@@ -127,7 +127,7 @@ def test_the_start_pool_gives_each_episode_its_own_start_and_is_drawn_only_when_
     # pushes of different strengths: the envs fall at different high-level steps, again and again
     action = jnp.array([[1.0], [0.6], [-0.8], [0.3]])
     step_pooled, step_plain = jax.jit(pooled.step), jax.jit(plain.step)
-    state, reference = jax.jit(pooled.reset)(jax.random.PRNGKey(0)), jax.jit(plain.reset)(jax.random.PRNGKey(0))
+    state, reference = (jax.jit(vec.reset)(jax.random.PRNGKey(0)) for vec in (pooled, plain))
     used = np.ones(4, bool)  # the pool starts empty
     draws = first_starts = 0
     starts_seen = []

@@ -173,11 +173,12 @@ def test_resume_of_a_run_cannot_be_swept(tmp_path):
 def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
     """A jitted chunk returned the state laid out as P() where the placed state had P('batch') on a
     one-device mesh: a new signature, so the second chunk compiled the PPO phase again (21 s of a 123 s
-    paper-scale ant run on an H100). Four chunks of one size: one compilation."""
+    paper-scale ant run on an H100). Two sections of four chunks of one size, with a PGPE phase between
+    them: one compilation."""
     result = evoctl(
         "train",
         *SMOKE,
-        "lowlevel=pd",
+        "lowlevel=mlp",
         "budget.ppo_chunks=4",
         f"hydra.run.dir={tmp_path / 'run'}",
         cwd=tmp_path,

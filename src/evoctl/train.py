@@ -119,6 +119,7 @@ class Trainer:
             self.bilevel.obs_size,
             self.bilevel.hl_action_size,
             total_updates=total_updates,
+            state_layout=functools.partial(sharding.ppo_state_shardings, mesh=self.mesh),
         )
 
     @property
@@ -456,15 +457,15 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         for section in range(start, sections):
             alpha_ppo = trainer.alpha(section / sections)
             env_state = state.ppo.env_state.replace(alpha=jnp.float32(alpha_ppo))
-            ppo_state = state.ppo.replace(env_state=env_state)
+            # Each section starts from the placed layout (its alpha and the low level PGPE left are new
+            # arrays), and each chunk hands its state back in it (PPO.state_layout). Without the latter, on
+            # a one-device mesh a chunk's state came back as P() where the placed one had P('batch'): the
+            # same bytes, another signature, and the second chunk compiled the PPO phase again (H100, ant:
+            # 21 s of a 123 s run); placing every chunk instead costs ~10 ms of host time each.
+            ppo_state = sharding.place_ppo_state(state.ppo.replace(env_state=env_state), trainer.mesh)
             for chunk in trainer.chunk_sizes:
                 t0 = time.perf_counter()
                 nan_before = float(ppo_state.env_state.nan_resets)
-                # Every chunk starts from the placed layout. On a one-device mesh a jitted chunk hands its
-                # state back laid out as P() where the placed state had P('batch'): the same bytes, but
-                # another signature, so the second chunk compiled the PPO phase again (H100, ant: 21 s of
-                # a 123 s run).
-                ppo_state = sharding.place_ppo_state(ppo_state, trainer.mesh)
                 ppo_state, metrics = trainer.ppo.train_chunk(ppo_state, chunk)
                 jax.block_until_ready(ppo_state)
                 dt = time.perf_counter() - t0

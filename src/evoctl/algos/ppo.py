@@ -220,6 +220,8 @@ class PPO:
     """PPO against one batched env. Static and hashable: it is the `self` of jitted methods.
 
     total_updates is needed only with cfg.anneal_lr, to decay the learning rate linearly to 0 over the run.
+    state_layout: state -> the sharding of each of its leaves (`sharding.ppo_state_shardings` on a mesh):
+    `train_chunk` hands its state back laid out so, which makes it the next chunk's signature again.
     """
 
     cfg: PPOConfig
@@ -228,6 +230,7 @@ class PPO:
     obs_size: int
     action_size: int
     total_updates: int | None = None
+    state_layout: Callable[[PPOState], Any] | None = None
 
     def __post_init__(self):
         if self.cfg.anneal_lr and not (self.total_updates and self.total_updates > 0):
@@ -317,7 +320,10 @@ class PPO:
         def update_step(state, _):
             return self.update(state)
 
-        return lax.scan(update_step, state, None, length=num_updates)
+        state, metrics = lax.scan(update_step, state, None, length=num_updates)
+        if self.state_layout is not None:
+            state = lax.with_sharding_constraint(state, self.state_layout(state))
+        return state, metrics
 
     def _normalize(self, normalizer: NormalizerState, obs: jax.Array) -> jax.Array:
         return normalize(normalizer, obs) if self.cfg.normalize_obs else obs
