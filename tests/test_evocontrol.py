@@ -1,9 +1,11 @@
 """EvoControl's sectioned loop (Algorithm 2) in-process on reacher1d: PGPE improves the low level, alpha
 anneals to 0, and the checkpoint holds both policies and the PGPE state."""
 
+import concurrent.futures
 import csv
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,7 +14,7 @@ from evoctl.algos import pgpe
 from evoctl.algos.pgpe import PGPEConfig
 from evoctl.algos.ppo import PPOConfig
 from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
-from evoctl.train import Trainer, run_training
+from evoctl.train import Trainer, _abstract, _CompiledAhead, run_training
 
 
 def tiny_config(lowlevel="mlp", anneal="linear", **pgpe_kwargs):
@@ -98,3 +100,19 @@ def test_ppo_chunks_are_equal_where_they_can_be(lowlevel, budget, expected):
     )
     trainer = Trainer(cfg)
     assert trainer.chunk_sizes == expected and sum(expected) == trainer.updates_per_section
+
+
+def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_for_other_arguments(caplog):
+    phase = jax.jit(lambda x: x * 2.0)
+    x = jnp.arange(3.0)
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        ahead = _CompiledAhead(pool, "doubling", lambda: phase.lower(_abstract(x)), phase)
+        np.testing.assert_array_equal(ahead(x), [0.0, 2.0, 4.0])
+        assert ahead._compiled is not phase  # the compiled-ahead executable ran
+        with caplog.at_level("WARNING", logger="evoctl.train"):
+            np.testing.assert_array_equal(ahead(jnp.arange(4.0)), [0.0, 2.0, 4.0, 6.0])
+        assert "doubling: compiled ahead for other arguments" in caplog.text
+        np.testing.assert_array_equal(ahead(x), [0.0, 2.0, 4.0])  # the jitted phase from then on
+        failing = _CompiledAhead(pool, "failing", lambda: (_ for _ in ()).throw(RuntimeError("boom")), phase)
+        with pytest.raises(RuntimeError, match="boom"):  # a failed compilation is the call's error
+            failing(x)

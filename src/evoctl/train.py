@@ -9,6 +9,7 @@ run the same sections without the PGPE phase.
 
 from __future__ import annotations
 
+import concurrent.futures
 import csv
 import dataclasses
 import functools
@@ -379,6 +380,43 @@ def _differing_keys(a: dict, b: dict, prefix: str = "", skip: set[str] = frozens
     return keys
 
 
+def _abstract(tree: Any, layout: bool = True) -> Any:
+    """Shapes, dtypes and (with `layout`) shardings of a pytree's arrays: what lowering reads, without
+    holding the arrays (a PPO chunk donates them). Without `layout`, for arguments made on the host's default
+    device (alpha, a key), which a call then places where the computation wants them."""
+    abstract = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding if layout else None)
+    return jax.tree.map(abstract, tree)
+
+
+class _CompiledAhead:
+    """A jitted phase lowered and compiled on a worker thread from the start of a run, while the first PPO
+    chunks compile and run: XLA compiles with the GIL released, on the host's other cores, so a phase's
+    compilation leaves the critical path (the PGPE phase after the first PPO phase, the final evaluation
+    after the last section).
+
+    lower: () -> a `jax.stages.Lowered`; fallback: the jitted phase itself, called with the same (dynamic)
+    arguments, for a call whose arguments are not laid out as the ones it was compiled for (a TypeError or
+    ValueError of the compiled call's argument check, logged).
+    """
+
+    def __init__(self, pool: concurrent.futures.Executor, name: str, lower: Any, fallback: Any):
+        self._name, self._fallback = name, fallback
+        self._future = pool.submit(lambda: lower().compile())
+        self._compiled = None
+
+    def __call__(self, *args):
+        if self._compiled is None:
+            self._compiled = self._future.result()
+        if self._compiled is self._fallback:
+            return self._fallback(*args)
+        try:
+            return self._compiled(*args)
+        except (TypeError, ValueError) as err:  # the argument check; runtime failures are JaxRuntimeErrors
+            log.warning("%s: compiled ahead for other arguments (%s); compiling it again", self._name, err)
+            self._compiled = self._fallback
+            return self._fallback(*args)
+
+
 def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
     """MJX logs "Using JAX default device" (root logger, INFO) at every model it places: once per env."""
     return not record.getMessage().startswith("Using JAX default device")
@@ -441,6 +479,31 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         title=f"{cfg.env.name}/{cfg.lowlevel.name}",
         phases=("ppo", "pgpe") if trainer.trainable else ("ppo",),
     )
+    final_alpha = jnp.float32(trainer.alpha(1.0))
+    final_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM)
+    episodes = cfg.budget.eval_episodes
+    compile_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="evoctl-compile")
+    ppo_shape, pgpe_shape = _abstract(state.ppo), _abstract(state.pgpe)
+    pgpe_phase = None
+    if trainer.trainable and start < sections:
+        pgpe_phase = _CompiledAhead(
+            compile_pool,
+            "the PGPE phase",
+            lambda: Trainer.pgpe_phase.lower(trainer, pgpe_shape, ppo_shape, _abstract(final_alpha, False)),
+            trainer.pgpe_phase,
+        )
+    evaluate = _CompiledAhead(
+        compile_pool,
+        "the final evaluation",
+        lambda: Trainer.evaluate.lower(
+            trainer,
+            ppo_shape,
+            ppo_shape.env_state.ll_params,
+            *_abstract((final_alpha, final_key), False),
+            episodes,
+        ),
+        lambda *args: trainer.evaluate(*args, episodes),
+    )
     t_run = time.perf_counter() - counters["wall_s"]
     log.info(
         "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s",
@@ -501,7 +564,9 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
             if trainer.trainable:
                 alpha_pgpe = trainer.alpha((section + 1) / sections)
                 t0 = time.perf_counter()
-                pgpe_state, metrics = trainer.pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
+                # pgpe_state in the layout it was compiled for (on a resume it is the restored one's)
+                pgpe_state = sharding.replicate(pgpe_state, trainer.mesh)
+                pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
                 jax.block_until_ready(pgpe_state)
                 dt = time.perf_counter() - t0
                 sim = trainer.pgpe_sim_steps_per_section()
@@ -546,14 +611,9 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     ckpt.close()
     metrics_log.close()
 
-    final_alpha = jnp.float32(trainer.alpha(1.0))
-    result = trainer.evaluate(
-        state.ppo,
-        state.ppo.env_state.ll_params,
-        final_alpha,
-        jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM),
-        cfg.budget.eval_episodes,
-    )
+    ppo_state = sharding.place_ppo_state(state.ppo, trainer.mesh)  # the layout `evaluate` was compiled for
+    result = evaluate(ppo_state, ppo_state.env_state.ll_params, final_alpha, final_key)
+    compile_pool.shutdown()
     summary = {
         "env": cfg.env.name,
         "lowlevel": cfg.lowlevel.name,
@@ -562,7 +622,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         "eval/return": float(np.mean(result["return"])),
         "eval/return_std": float(np.std(result["return"])),
         "eval/violations": float(np.mean(result["violations"])),
-        "eval/episodes": cfg.budget.eval_episodes,
+        "eval/episodes": episodes,
         **counters,
     }
     if primary:
@@ -574,7 +634,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
         summary["eval/return"],
         summary["eval/return_std"],
-        cfg.budget.eval_episodes,
+        episodes,
         float(final_alpha),
         run_dir,
     )
