@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import yaml
 
+from evoctl import sharding
+
 
 def _timed(fn, *args):
     t0 = time.perf_counter()
@@ -114,7 +116,8 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
 
 def ppo_phase(trainer, state, updates: int, repeats: int) -> dict:
     cfg = trainer.cfg
-    ppo_state = state.ppo
+    # placed as the trainer places it: a chunk hands its state back in that layout (PPO.state_layout)
+    ppo_state = sharding.place_ppo_state(state.ppo, trainer.mesh)
     (ppo_state, _), first_s = _timed(trainer.ppo.train_chunk, ppo_state, updates)
     times = []
     for _ in range(repeats):
@@ -222,6 +225,15 @@ def main() -> None:
         "in one process",
     )
     parser.add_argument(
+        "--substep-unroll",
+        type=int,
+        action="append",
+        default=[],
+        metavar="N",
+        help="also time the PPO phase with the high-level step scan unrolled N steps (repeatable)",
+    )
+    parser.add_argument("--no-pgpe", action="store_true", help="skip the PGPE phase")
+    parser.add_argument(
         "--profile",
         action="store_true",
         help="also trace one call of the PPO rollouts: <out>_trace/ (Perfetto) and <out>_profile.md",
@@ -264,7 +276,9 @@ def main() -> None:
         "config": dataclasses.asdict(cfg),
         "raw_pgpe_batch": None if args.no_raw else raw_physics(env, pgpe_batch, episode, args.repeats),
         "raw_ppo_batch": None if args.no_raw else raw_physics(env, cfg.ppo.num_envs, ppo_steps, args.repeats),
-        "pgpe_phase": pgpe_phase(trainer, state, args.repeats) if trainer.trainable else None,
+        "pgpe_phase": pgpe_phase(trainer, state, args.repeats)
+        if trainer.trainable and not args.no_pgpe
+        else None,
         # Before ppo_phase: train_chunk donates state.ppo.
         "ppo_rollouts": ppo_rollouts(trainer, state, args.ppo_updates, args.repeats),
         "ppo_phase": ppo_phase(trainer, state, args.ppo_updates, args.repeats),
@@ -279,10 +293,15 @@ def main() -> None:
                 result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
             )
     result["ppo_variants"] = {}
-    for variant in args.ppo_variant:
-        overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
-        variant_cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **overrides))
-        variant_trainer = Trainer(variant_cfg)
+    variants = [(v, v) for v in args.ppo_variant] + [(f"unroll={n}", n) for n in args.substep_unroll]
+    for variant, what in variants:
+        if isinstance(what, int):  # a scan unroll: the same config, the bi-level step built with it
+            variant_trainer = Trainer(cfg)
+            variant_trainer.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=what)
+        else:
+            items = (item.split("=", 1) for item in what.split(","))
+            overrides = {k: yaml.safe_load(v) for k, v in items}
+            variant_trainer = Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **overrides)))
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
         result["ppo_variants"][variant] = {
             "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats),

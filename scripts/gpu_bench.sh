@@ -12,9 +12,10 @@
 #    PPO rollouts: bench_$ENV_profile.md), persistent cache cold
 # 2. a paper-scale `evoctl train env=$ENV lowlevel=mlp` (wall_s in its summary.json), cache cold
 # 3. BASELINE_SRC's phases (bench.py --no-raw), when given
-# 4. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
-# 5. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
-# 6. the same training at seed 1: the persistent cache warm
+# 4. A/Bs of the PPO phase in one process: the high-level step's scan unrolled 2 steps, no start pool
+# 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# 6. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
+# 7. the same training at seed 1: the persistent cache warm
 #
 # Everything is written under W (WORK, or a fresh scratch folder); $OUT gets a few files, since the device
 # machine returns at most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less
@@ -43,6 +44,8 @@ else
     step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
       "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
   fi
+  step bench_variants 100 "$PY" scripts/bench.py --env "$ENV" --no-raw --no-pgpe --substep-unroll 2 \
+    --ppo-variant start_pool=false --out "$W/bench_${ENV}_variants"
   step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
     "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
   step bench_pd 60 "$PY" scripts/bench.py --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd"

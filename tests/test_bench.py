@@ -20,7 +20,8 @@ def test_bench_smoke_writes_rates_ratios_and_compile_times(tmp_path):
     assert result["pgpe_phase"]["batch"] == result["raw_pgpe_batch"]["batch"] == 32
     assert 0 < result["pgpe_ratio"] and 0 < result["ppo_ratio"]
     # The rollouts are part of the PPO phase, so they take a share of its time (with timing noise around 1).
-    assert 0 < result["ppo_rollout_share"] < 1.5
+    # (a chunk that compiled on every call, its state handed back in another layout, made it 0.1%)
+    assert 0.05 < result["ppo_rollout_share"] < 1.5
     table = out.with_suffix(".md").read_text()
     assert "PGPE / raw" in table and "PPO / raw" in table and "| PGPE phase | 32 |" in table
     assert "| PPO rollouts alone | 32 |" in table

@@ -54,10 +54,15 @@ def freeze_after_end(alive: jax.Array, stepped: State, sim: State) -> State:
 
 @dataclasses.dataclass(frozen=True)
 class BiLevelEnv:
-    """One env plus one low-level controller; all methods act on a single env (callers vmap)."""
+    """One env plus one low-level controller; all methods act on a single env (callers vmap).
+
+    unroll: simulator steps per iteration of the high-level step's `lax.scan` (its `unroll`); more trades
+    compile time for fewer loop iterations (`scripts/bench.py --substep-unroll`).
+    """
 
     env: EvoEnv
     controller: LowLevelController
+    unroll: int = 1
 
     @property
     def substeps(self) -> int:
@@ -100,7 +105,7 @@ class BiLevelEnv:
 
         alive = 1.0 - sim.done
         (sim, _, reward, _), _ = jax.lax.scan(
-            sim_step, (sim, ctrl_state, jnp.zeros(()), alive), length=self.substeps
+            sim_step, (sim, ctrl_state, jnp.zeros(()), alive), length=self.substeps, unroll=self.unroll
         )
         return sim, reward
 
