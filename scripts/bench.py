@@ -148,7 +148,9 @@ def profile_ppo_rollouts(trainer, state, updates: int, trace_dir: Path, top: int
         e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e["name"] == "process_name"
     }
     device = [pid for pid, name in names.items() if "GPU" in name or "TPU" in name]
-    where = set(device) or set(names)  # a CPU run: every process (the host's XLA ops)
+    # A CPU run has no device lines: every process's events count, host annotations around the XLA ops
+    # included, so there "busy" is ~100% and the shares overlap.
+    where = set(device) or set(names)
     threads = {
         (e["pid"], e["tid"]): e["args"]["name"]
         for e in events
@@ -220,7 +222,7 @@ def main() -> None:
         "--ppo-variant",
         action="append",
         default=[],
-        metavar="KEY=VALUE[,KEY=VALUE]",
+        metavar="KEY=VALUE[,KEY=VALUE]",  # scalar values: a list's commas would split it
         help="also time the PPO phase with these ppo.* values (repeatable), e.g. start_pool=false: an A/B "
         "in one process",
     )

@@ -146,6 +146,6 @@ def test_the_start_pool_gives_each_episode_its_own_start_and_is_drawn_only_when_
             np.testing.assert_array_equal(state.obs, reference.obs)
             first_starts = int(done.any())
         np.testing.assert_array_equal(np.asarray(state.sim.info["steps"])[done], 0)
-    steps_with_a_reset = len(starts_seen)
-    assert steps_with_a_reset > 12 and 2 <= draws < steps_with_a_reset
+    episodes_ended = len(starts_seen)
+    assert episodes_ended > 12 and 2 <= draws < episodes_ended
     assert len(set(starts_seen)) == len(starts_seen)  # no start used twice

@@ -49,14 +49,15 @@ def test_a_format_2_run_restores_without_a_start_pool(tmp_path):
     assert restored.ppo.env_state.starts is None
 
 
-def test_resume_auto_takes_an_older_run_for_the_same_config(tmp_path):
-    """A sweep relaunched with resume=auto after the upgrade: today's default (normalize_reward true) is
-    not a difference from a run that could not have saved the key; a key it did save still is."""
+@pytest.mark.parametrize("key", ["normalize_reward", "start_pool"])
+def test_resume_auto_takes_an_older_run_for_the_same_config(tmp_path, key):
+    """A sweep relaunched with resume=auto after the upgrade: today's default (true) is not a difference
+    from a run that could not have saved the key; a key it did save still is."""
     saved = to_dict(TrainConfig())
-    del saved["ppo"]["normalize_reward"]
+    del saved["ppo"][key]
     old_run = to_train_config(upgrade_saved_config(saved))
     _check_same_run(TrainConfig(), old_run, tmp_path, keys_added_since(saved))
-    with pytest.raises(SystemExit, match="ppo.normalize_reward=True"):
+    with pytest.raises(SystemExit, match=f"ppo.{key}=True"):
         _check_same_run(TrainConfig(), old_run, tmp_path, set())
 
 

@@ -1,7 +1,6 @@
 """EvoControl's sectioned loop (Algorithm 2) in-process on reacher1d: PGPE improves the low level, alpha
 anneals to 0, and the checkpoint holds both policies and the PGPE state."""
 
-import concurrent.futures
 import csv
 
 import jax
@@ -102,17 +101,24 @@ def test_ppo_chunks_are_equal_where_they_can_be(lowlevel, budget, expected):
     assert trainer.chunk_sizes == expected and sum(expected) == trainer.updates_per_section
 
 
-def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_for_other_arguments(caplog):
+def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_where_it_cannot(caplog):
     phase = jax.jit(lambda x: x * 2.0)
+    fallback_calls = []
+
+    def fallback(x):
+        fallback_calls.append(x.shape)
+        return phase(x)
+
     x = jnp.arange(3.0)
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        ahead = _CompiledAhead(pool, "doubling", lambda: phase.lower(_abstract(x)), phase)
-        np.testing.assert_array_equal(ahead(x), [0.0, 2.0, 4.0])
-        assert ahead._compiled is not phase  # the compiled-ahead executable ran
-        with caplog.at_level("WARNING", logger="evoctl.train"):
-            np.testing.assert_array_equal(ahead(jnp.arange(4.0)), [0.0, 2.0, 4.0, 6.0])
+    ahead = _CompiledAhead()
+    doubling = ahead.add("doubling", lambda: phase.lower(_abstract(x)), fallback)
+    failing = ahead.add("failing", lambda: (_ for _ in ()).throw(RuntimeError("boom")), fallback)
+    np.testing.assert_array_equal(doubling(x), [0.0, 2.0, 4.0])
+    assert fallback_calls == []  # the executable compiled ahead ran
+    with caplog.at_level("WARNING", logger="evoctl.train"):
+        np.testing.assert_array_equal(doubling(jnp.arange(4.0)), [0.0, 2.0, 4.0, 6.0])
         assert "doubling: compiled ahead for other arguments" in caplog.text
-        np.testing.assert_array_equal(ahead(x), [0.0, 2.0, 4.0])  # the jitted phase from then on
-        failing = _CompiledAhead(pool, "failing", lambda: (_ for _ in ()).throw(RuntimeError("boom")), phase)
-        with pytest.raises(RuntimeError, match="boom"):  # a failed compilation is the call's error
-            failing(x)
+        np.testing.assert_array_equal(doubling(x), [0.0, 2.0, 4.0])  # the jitted phase from then on
+        assert fallback_calls == [(4,), (3,)]
+        np.testing.assert_array_equal(failing(x), [0.0, 2.0, 4.0])  # a failed compilation: the jitted phase
+        assert "failing: compiling ahead failed (boom)" in caplog.text

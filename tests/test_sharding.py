@@ -86,6 +86,25 @@ def test_the_cli_rejects_an_indivisible_device_count_before_any_work(tmp_path):
     assert "Traceback" not in result.stderr
 
 
+def test_an_evaluation_trainer_builds_on_a_device_count_that_does_not_divide_the_batches():
+    """`evoctl eval` uses every local device whatever the run was trained on: its Trainer must not build
+    (and check) the training mesh, which a PPO state layout bound eagerly once did."""
+    script = (
+        "import jax; from evoctl.config import TrainConfig; from evoctl.evaluate import evaluation_trainer; "
+        "trainer, template = evaluation_trainer(TrainConfig()); "
+        "print('REPORT', jax.local_device_count(), template.ppo.env_state.obs.shape[0])"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script],
+        env={**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=3"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "REPORT 3 1024" in result.stdout
+
+
 def test_distributed_start_is_a_no_op_outside_a_multi_task_slurm_step(monkeypatch):
     monkeypatch.delenv("SLURM_JOB_ID", raising=False)
     monkeypatch.setenv("SLURM_NTASKS", "4")

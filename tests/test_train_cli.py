@@ -174,7 +174,8 @@ def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
     """A jitted chunk returned the state laid out as P() where the placed state had P('batch') on a
     one-device mesh: a new signature, so the second chunk compiled the PPO phase again (21 s of a 123 s
     paper-scale ant run on an H100). Two sections of four chunks of one size, with a PGPE phase between
-    them: one compilation."""
+    them: one compilation; and the PGPE phase and the final evaluation, compiled ahead on a worker thread,
+    once each (not again on the main thread), in a run and in its resume."""
     result = evoctl(
         "train",
         *SMOKE,
@@ -186,4 +187,21 @@ def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
     )
     assert result.returncode == 0, result.stderr[-3000:]
     output = result.stderr + result.stdout
-    assert output.count("Finished XLA compilation of jit(train_chunk)") == 1
+    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
+        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
+    assert "compiling it again" not in output  # no fallback from the phases compiled ahead
+    # the same from a resume at section 1 (its state restored from the checkpoint)
+    shutil.rmtree(tmp_path / "run" / "checkpoints" / "2")
+    (tmp_path / "run" / "summary.json").unlink()
+    resumed = evoctl(
+        "train",
+        f"resume={tmp_path / 'run'}",
+        cwd=tmp_path,
+        env_extra={"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""},
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    output = resumed.stderr + resumed.stdout
+    assert "resuming" in output
+    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
+        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
+    assert "compiling it again" not in output  # no fallback from the phases compiled ahead

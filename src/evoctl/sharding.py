@@ -115,7 +115,8 @@ def replicate(tree: Any, mesh: Mesh) -> Any:
 
 def ppo_state_shardings(state: PPOState, mesh: Mesh) -> Any:
     """The sharding of each leaf of a PPO state over a `VecBiLevelEnv`: the env-batch leaves of
-    `env_state` (sim, obs, reward, done, info, episode_return, keys: [num_envs, ...]) and the per-env
+    `env_state` (sim, obs, reward, done, info, episode_return, keys, and with a start pool starts and
+    starts_used: [num_envs, ...]) and the per-env
     return_trace split on axis 0; networks, optimizer, normalizers, key, update_step and the env state's
     shared fields replicated."""
     shardings = jax.tree.map(lambda _: replicated(mesh), state)

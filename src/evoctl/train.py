@@ -17,9 +17,12 @@ import importlib.metadata
 import json
 import logging
 import os
+import queue
 import signal
 import subprocess
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -120,7 +123,9 @@ class Trainer:
             self.bilevel.obs_size,
             self.bilevel.hl_action_size,
             total_updates=total_updates,
-            state_layout=functools.partial(sharding.ppo_state_shardings, mesh=self.mesh),
+            # a lambda, not a partial: the mesh (and its check of the batch sizes against the devices) only
+            # when a chunk is traced; `evoctl eval` builds a Trainer on any number of devices
+            state_layout=lambda state: sharding.ppo_state_shardings(state, self.mesh),
         )
 
     @property
@@ -389,32 +394,53 @@ def _abstract(tree: Any, layout: bool = True) -> Any:
 
 
 class _CompiledAhead:
-    """A jitted phase lowered and compiled on a worker thread from the start of a run, while the first PPO
-    chunks compile and run: XLA compiles with the GIL released, on the host's other cores, so a phase's
-    compilation leaves the critical path (the PGPE phase after the first PPO phase, the final evaluation
-    after the last section).
+    """Jitted phases lowered and compiled, one after the other, on a daemon thread from the start of a run,
+    while the first PPO chunks compile and run: XLA compiles with the GIL released, on the host's other
+    cores, so a phase's compilation leaves the critical path (the PGPE phase after the first PPO phase, the
+    final evaluation after the last section). A daemon thread: a run that fails early exits without waiting
+    for compilations nobody will use.
 
-    lower: () -> a `jax.stages.Lowered`; fallback: the jitted phase itself, called with the same (dynamic)
-    arguments, for a call whose arguments are not laid out as the ones it was compiled for (a TypeError or
-    ValueError of the compiled call's argument check, logged).
+    `add(name, lower, fallback)` -> a callable for the phase. lower: () -> a `jax.stages.Lowered`; fallback:
+    the jitted phase itself, called with the same (dynamic) arguments where compiling ahead failed or a call's
+    arguments are not laid out as the ones it was compiled for (the compiled call's argument check: a
+    TypeError or ValueError); either is logged as a warning.
     """
 
-    def __init__(self, pool: concurrent.futures.Executor, name: str, lower: Any, fallback: Any):
-        self._name, self._fallback = name, fallback
-        self._future = pool.submit(lambda: lower().compile())
-        self._compiled = None
+    def __init__(self):
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=self._work, name="evoctl-compile", daemon=True).start()
 
-    def __call__(self, *args):
-        if self._compiled is None:
-            self._compiled = self._future.result()
-        if self._compiled is self._fallback:
-            return self._fallback(*args)
-        try:
-            return self._compiled(*args)
-        except (TypeError, ValueError) as err:  # the argument check; runtime failures are JaxRuntimeErrors
-            log.warning("%s: compiled ahead for other arguments (%s); compiling it again", self._name, err)
-            self._compiled = self._fallback
-            return self._fallback(*args)
+    def _work(self) -> None:
+        while True:
+            lower, future = self._jobs.get()
+            try:
+                future.set_result(lower().compile())
+            except BaseException as err:  # handed to the phase's first call
+                future.set_exception(err)
+
+    def add(self, name: str, lower: Callable[[], Any], fallback: Callable) -> Callable:
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        self._jobs.put((lower, future))
+        compiled = None
+
+        def call(*args):
+            nonlocal compiled
+            if compiled is None:
+                try:
+                    compiled = future.result()
+                except Exception as err:
+                    log.warning("%s: compiling ahead failed (%s); compiling it again", name, err)
+                    compiled = fallback
+            if compiled is fallback:
+                return fallback(*args)
+            try:
+                return compiled(*args)
+            except (TypeError, ValueError) as err:  # the argument check; runtime failures: JaxRuntimeError
+                log.warning("%s: compiled ahead for other arguments (%s); compiling it again", name, err)
+                compiled = fallback
+                return fallback(*args)
+
+        return call
 
 
 def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
@@ -482,18 +508,16 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     final_alpha = jnp.float32(trainer.alpha(1.0))
     final_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM)
     episodes = cfg.budget.eval_episodes
-    compile_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="evoctl-compile")
+    ahead = _CompiledAhead()
     ppo_shape, pgpe_shape = _abstract(state.ppo), _abstract(state.pgpe)
     pgpe_phase = None
     if trainer.trainable and start < sections:
-        pgpe_phase = _CompiledAhead(
-            compile_pool,
+        pgpe_phase = ahead.add(
             "the PGPE phase",
             lambda: Trainer.pgpe_phase.lower(trainer, pgpe_shape, ppo_shape, _abstract(final_alpha, False)),
             trainer.pgpe_phase,
         )
-    evaluate = _CompiledAhead(
-        compile_pool,
+    evaluate = ahead.add(
         "the final evaluation",
         lambda: Trainer.evaluate.lower(
             trainer,
@@ -613,7 +637,6 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
 
     ppo_state = sharding.place_ppo_state(state.ppo, trainer.mesh)  # the layout `evaluate` was compiled for
     result = evaluate(ppo_state, ppo_state.env_state.ll_params, final_alpha, final_key)
-    compile_pool.shutdown()
     summary = {
         "env": cfg.env.name,
         "lowlevel": cfg.lowlevel.name,
