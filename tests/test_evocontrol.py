@@ -113,6 +113,7 @@ def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_where_it_ca
     ahead = _CompiledAhead()
     doubling = ahead.add("doubling", lambda: phase.lower(_abstract(x)), fallback)
     failing = ahead.add("failing", lambda: (_ for _ in ()).throw(RuntimeError("boom")), fallback)
+    ahead.close()
     np.testing.assert_array_equal(doubling(x), [0.0, 2.0, 4.0])
     assert fallback_calls == []  # the executable compiled ahead ran
     with caplog.at_level("WARNING", logger="evoctl.train"):
@@ -122,3 +123,5 @@ def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_where_it_ca
         assert fallback_calls == [(4,), (3,)]
         np.testing.assert_array_equal(failing(x), [0.0, 2.0, 4.0])  # a failed compilation: the jitted phase
         assert "failing: compiling ahead failed (boom)" in caplog.text
+    ahead._thread.join(timeout=30)
+    assert not ahead._thread.is_alive()  # closed: the thread ends once its phases are compiled

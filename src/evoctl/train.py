@@ -403,16 +403,18 @@ class _CompiledAhead:
     `add(name, lower, fallback)` -> a callable for the phase. lower: () -> a `jax.stages.Lowered`; fallback:
     the jitted phase itself, called with the same (dynamic) arguments where compiling ahead failed or a call's
     arguments are not laid out as the ones it was compiled for (the compiled call's argument check: a
-    TypeError or ValueError); either is logged as a warning.
+    TypeError or ValueError); either is logged as a warning. `close()` after the last `add`: the thread
+    ends when it has compiled them (a sweep's jobs can share one process).
     """
 
     def __init__(self):
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
-        threading.Thread(target=self._work, name="evoctl-compile", daemon=True).start()
+        self._thread = threading.Thread(target=self._work, name="evoctl-compile", daemon=True)
+        self._thread.start()
 
     def _work(self) -> None:
-        while True:
-            lower, future = self._jobs.get()
+        while (job := self._jobs.get()) is not None:
+            lower, future = job
             try:
                 future.set_result(lower().compile())
             except BaseException as err:  # handed to the phase's first call
@@ -441,6 +443,9 @@ class _CompiledAhead:
                 return fallback(*args)
 
         return call
+
+    def close(self) -> None:
+        self._jobs.put(None)
 
 
 def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
@@ -528,6 +533,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         ),
         lambda *args: trainer.evaluate(*args, episodes),
     )
+    ahead.close()
     t_run = time.perf_counter() - counters["wall_s"]
     log.info(
         "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s",
