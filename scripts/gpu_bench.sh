@@ -6,7 +6,8 @@
 #   ENV=humanoid BUDGET_S=400 bash scripts/gpu_bench.sh
 #   PYTHON=.venv/bin/python ENV=reacher1d BUDGET_S=150 JAX_PLATFORMS=cpu bash scripts/gpu_bench.sh   # a dry run here
 #   BASELINE_SRC=old/src bash scripts/gpu_bench.sh   # also an older tree's phases, for a before/after
-#   QUICK=1 BUDGET_S=330 bash scripts/gpu_bench.sh   # a short call: the paper-scale run, then bench.py (no cache)
+#   QUICK=1 BUDGET_S=330 bash scripts/gpu_bench.sh   # a short call: the paper-scale run, then bench.py --profile
+#                                                    # (no cache)
 #
 # 1. scripts/bench.py (raw physics, PGPE and PPO phases, ratios, compile times, memory, and a profile of the
 #    PPO rollouts: bench_$ENV_profile.md), persistent cache cold
@@ -35,7 +36,7 @@ step() {  # step <name> <min seconds left> <command...>: runs it bounded by the 
 train=("$PY" -m evoctl train env="$ENV" lowlevel=mlp)  # the paper-scale EvoControl run, then seed= and its dir
 if [ -n "${QUICK:-}" ]; then  # a short call: the paper-scale run first (its metrics.csv has both phases' rates)
   step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
-  step bench 60 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV"
+  step bench 60 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --profile
 else
   step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE" \
     --profile
