@@ -8,13 +8,14 @@
 #   BASELINE_SRC=old/src bash scripts/gpu_bench.sh   # also an older tree's phases, for a before/after
 #   QUICK=1 BUDGET_S=330 bash scripts/gpu_bench.sh   # a short call: the paper-scale run, then bench.py --profile
 #                                                    # (no cache)
+#   BENCH_ARGS=--smoke TRAIN_ARGS=budget=smoke ENV=reacher1d ...   # every step at test sizes (tests/test_gpu_scripts.py)
 #
 # 1. scripts/bench.py (raw physics, PGPE and PPO phases, ratios, compile times, memory, and a profile of the
 #    PPO rollouts: bench_$ENV_profile.md), persistent cache cold
 # 2. a paper-scale `evoctl train env=$ENV lowlevel=mlp` (wall_s in its summary.json), cache cold
 # 3. BASELINE_SRC's phases (bench.py --no-raw), when given
 # 4. A/Bs of the PPO phase in one process: the high-level step's scan unrolled 2 steps, no start pool
-# 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true (a GPU flag: skipped without nvidia-smi)
 # 6. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
 # 7. the same training at seed 1: the persistent cache warm
 #
@@ -24,6 +25,7 @@
 set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
+read -ra bench_args <<< "${BENCH_ARGS:-}"; read -ra train_args <<< "${TRAIN_ARGS:-}"  # extra words for each
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W"
 source "$(dirname "$0")/gpu_common.sh"
@@ -33,23 +35,23 @@ step() {  # step <name> <min seconds left> <command...>: runs it bounded by the 
   timeout "$(left)" "$@" > "$W/$name.log" 2>&1
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
 }
-train=("$PY" -m evoctl train env="$ENV" lowlevel=mlp)  # the paper-scale EvoControl run, then seed= and its dir
+train=("$PY" -m evoctl train env="$ENV" lowlevel=mlp "${train_args[@]}")  # the paper-scale EvoControl run, then seed= and its dir
 if [ -n "${QUICK:-}" ]; then  # a short call: the paper-scale run first (its metrics.csv has both phases' rates)
   step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
-  step bench 60 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --profile
+  step bench 60 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --out "$W/bench_$ENV" --profile
 else
-  step bench 120 "$PY" scripts/bench.py --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE" \
+  step bench 120 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --out "$W/bench_$ENV" --cache-dir "$EVOCTL_COMPILATION_CACHE" \
     --profile
   step train_cold 60 "${train[@]}" seed=0 hydra.run.dir="$W/runs/$ENV-mlp-seed0"
   if [ -n "${BASELINE_SRC:-}" ]; then
     step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
-      "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
+      "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
   fi
-  step bench_variants 100 "$PY" scripts/bench.py --env "$ENV" --no-raw --no-pgpe --substep-unroll 2 \
+  step bench_variants 100 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --no-pgpe --substep-unroll 2 \
     --ppo-variant start_pool=false --out "$W/bench_${ENV}_variants"
-  step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
-    "$PY" scripts/bench.py --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
-  step bench_pd 60 "$PY" scripts/bench.py --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd"
+  command -v nvidia-smi > /dev/null && step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
+    "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
+  step bench_pd 60 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd"
   step train_warm 60 "${train[@]}" seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
 fi
 cat "$W"/*.md 2>/dev/null
