@@ -151,8 +151,9 @@ class VecBiLevelEnv:
     high-level step where some env is done. True: from a pool of one start per env, drawn (every env's
     `reset`, in one batch) only when an env is done whose start has already been taken since the last draw.
     Each episode still begins at a start of its own, from the same per-env key stream; on tasks whose
-    episodes end at any step (ant, hopper, humanoid...: some env of 1024 is done on nearly every high-level
-    step) it computes the resets once per shortest episode instead of once per high-level step. A reset is
+    episodes end at any step (ant, hopper, humanoid...: once terminations spread out in training, some env
+    of 1024 may be done on most high-level steps) it computes the resets about once per shortest episode
+    instead of on each high-level step with a done env. A reset is
     an MJX forward pass, about a simulator step's cost, so on those tasks it saves up to 1 step in 17. The
     pool is a second MJX state per env in the PPO state and its checkpoints (ant: 11.9 kB an env, 12 MB at
     1024 envs). The default here is the pool-less reset; `ppo.start_pool` (default true) chooses for training.
