@@ -93,8 +93,9 @@ def _compiled_rollouts(trainer, state, updates: int):
     return rollouts.lower(state.ppo).compile()
 
 
-def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
-    """The PPO phase's rollouts alone: `updates` rollouts of the current policy, no GAE, SGD or normalizer."""
+def ppo_rollouts(trainer, state, updates: int, repeats: int) -> tuple[dict, object]:
+    """The PPO phase's rollouts alone: `updates` rollouts of the current policy, no GAE, SGD or normalizer.
+    Returns (the figures, the compiled rollouts, for `profile_ppo_rollouts`)."""
     cfg = trainer.cfg
     t0 = time.perf_counter()
     compiled = _compiled_rollouts(trainer, state, updates)
@@ -102,7 +103,7 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
     best_s = _best_time(compiled, state.ppo, repeats=repeats)
     _, (dones, steps_with_a_done) = compiled(state.ppo)
     hl_steps = updates * cfg.ppo.num_steps
-    return {
+    figures = {
         "batch": cfg.ppo.num_envs,
         "updates": updates,
         "sim_steps_per_s": updates * cfg.ppo.batch_size * trainer.bilevel.substeps / best_s,
@@ -112,6 +113,7 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> dict:
         "dones_per_hl_step": float(dones.sum()) / hl_steps,
         "hl_steps_with_a_done": float(steps_with_a_done.sum()) / hl_steps,
     }
+    return figures, compiled
 
 
 def ppo_phase(trainer, state, updates: int, repeats: int) -> dict:
@@ -133,10 +135,10 @@ def ppo_phase(trainer, state, updates: int, repeats: int) -> dict:
     }
 
 
-def profile_ppo_rollouts(trainer, state, updates: int, trace_dir: Path, top: int = 30) -> list[str]:
-    """One call of the PPO rollouts under the JAX profiler (a Perfetto trace in trace_dir) -> Markdown lines:
-    the device's busy share of the traced span, and its `top` ops by total time, per high-level step."""
-    compiled = _compiled_rollouts(trainer, state, updates)
+def profile_ppo_rollouts(trainer, compiled, state, updates: int, trace_dir: Path, top: int = 30) -> list[str]:
+    """One call of `compiled` (ppo_rollouts') under the JAX profiler (a Perfetto trace in trace_dir) ->
+    Markdown lines: the device's busy share of the traced span, and its `top` ops by total time, per
+    high-level step."""
     jax.block_until_ready(compiled(state.ppo))
     with jax.profiler.trace(str(trace_dir), create_perfetto_trace=True):
         jax.block_until_ready(compiled(state.ppo))
@@ -281,10 +283,10 @@ def main() -> None:
         "pgpe_phase": pgpe_phase(trainer, state, args.repeats)
         if trainer.trainable and not args.no_pgpe
         else None,
-        # Before ppo_phase: train_chunk donates state.ppo.
-        "ppo_rollouts": ppo_rollouts(trainer, state, args.ppo_updates, args.repeats),
-        "ppo_phase": ppo_phase(trainer, state, args.ppo_updates, args.repeats),
     }
+    # Before ppo_phase: train_chunk donates state.ppo.
+    result["ppo_rollouts"], rollouts = ppo_rollouts(trainer, state, args.ppo_updates, args.repeats)
+    result["ppo_phase"] = ppo_phase(trainer, state, args.ppo_updates, args.repeats)
     # The share of the PPO phase's time that its rollouts take (the rest: GAE, SGD, normalizer).
     result["ppo_rollout_share"] = (
         result["ppo_phase"]["sim_steps_per_s"] / result["ppo_rollouts"]["sim_steps_per_s"]
@@ -295,25 +297,28 @@ def main() -> None:
                 result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
             )
     result["ppo_variants"] = {}
-    variants = [(v, v) for v in args.ppo_variant] + [(f"unroll={n}", n) for n in args.substep_unroll]
-    for variant, what in variants:
-        if isinstance(what, int):  # a scan unroll: the same config, the bi-level step built with it
-            variant_trainer = Trainer(cfg)
-            variant_trainer.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=what)
-        else:
-            items = (item.split("=", 1) for item in what.split(","))
-            overrides = {k: yaml.safe_load(v) for k, v in items}
-            variant_trainer = Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **overrides)))
+    variants = []
+    for variant in args.ppo_variant:
+        overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
+        variants.append(
+            (variant, Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **overrides))))
+        )
+    for unroll in args.substep_unroll:  # the same config, its bi-level step built with the unroll
+        unrolled = Trainer(cfg)
+        unrolled.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=unroll)  # the cached one
+        variants.append((f"unroll={unroll}", unrolled))
+    for variant, variant_trainer in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
         result["ppo_variants"][variant] = {
-            "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats),
+            "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats)[0],
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),
         }
     result["peak_memory_bytes"] = peak_memory_bytes()
     out = Path(args.out)
     if args.profile:
         trace = Path(f"{out}_trace")
-        profile = profile_ppo_rollouts(trainer, trainer.init(jax.random.PRNGKey(0)), args.ppo_updates, trace)
+        fresh = trainer.init(jax.random.PRNGKey(0))  # state.ppo went to ppo_phase (donated)
+        profile = profile_ppo_rollouts(trainer, rollouts, fresh, args.ppo_updates, trace)
         Path(f"{out}_profile.md").write_text("\n".join(profile) + "\n")
 
     out.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))

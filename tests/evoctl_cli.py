@@ -17,3 +17,27 @@ def run_python(*args, cwd=None, env_extra=None, timeout=600) -> subprocess.Compl
 
 def run_evoctl(*args, cwd=None, env_extra=None, timeout=600) -> subprocess.CompletedProcess:
     return run_python("-m", "evoctl", *args, cwd=cwd, env_extra=env_extra, timeout=timeout)
+
+
+def run_gpu_script(name: str, tmp_path: Path, timeout: int, **settings: str) -> subprocess.CompletedProcess:
+    """A dry run of scripts/<name> on the CPU, as the device call runs it: a bare environment (no inherited
+    XLA or JAX settings), this interpreter as PYTHON, OUT=tmp_path/out, WORK, a private compilation cache,
+    and the script's own `settings`."""
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "HOME": str(tmp_path),
+        "JAX_PLATFORMS": "cpu",
+        "PYTHON": sys.executable,
+        "OUT": str(tmp_path / "out"),
+        "WORK": str(tmp_path / "work"),
+        "EVOCTL_COMPILATION_CACHE": str(tmp_path / "xla"),
+        **settings,
+    }
+    return subprocess.run(
+        ["bash", str(SCRIPTS / name)],
+        cwd=SCRIPTS.parent,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )

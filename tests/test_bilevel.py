@@ -129,7 +129,7 @@ def test_the_start_pool_gives_each_episode_its_own_start_and_is_drawn_only_when_
     step_pooled, step_plain = jax.jit(pooled.step), jax.jit(plain.step)
     state, reference = (jax.jit(vec.reset)(jax.random.PRNGKey(0)) for vec in (pooled, plain))
     used = np.ones(4, bool)  # the pool starts empty
-    draws = first_starts = 0
+    draws, any_done_yet = 0, False
     starts_seen = []
     for _ in range(40):
         before = state
@@ -141,10 +141,10 @@ def test_the_start_pool_gives_each_episode_its_own_start_and_is_drawn_only_when_
         used |= done
         draws += drawn
         starts_seen += [tuple(np.round(np.asarray(state.obs)[i], 6)) for i in np.flatnonzero(done)]
-        if not first_starts:  # up to the first done step the two envs are the same, resets included
+        if not any_done_yet:  # up to the first done step the two envs are the same, resets included
             reference = step_plain(reference, action)
             np.testing.assert_array_equal(state.obs, reference.obs)
-            first_starts = int(done.any())
+            any_done_yet = bool(done.any())
         np.testing.assert_array_equal(np.asarray(state.sim.info["steps"])[done], 0)
     episodes_ended = len(starts_seen)
     assert episodes_ended > 12 and 2 <= draws < episodes_ended

@@ -4,36 +4,22 @@ every step must run there the first time, and $OUT must hold at most the 8 files
 Its own file: `make test` hands files to its two workers, and this one takes minutes.
 """
 
-import subprocess
-import sys
 import tarfile
 
-from evoctl_cli import SCRIPTS
+from evoctl_cli import run_gpu_script
 
 
 def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     """Every step of scripts/gpu_bench.sh at test sizes (the triton step needs a GPU and is skipped)."""
     out = tmp_path / "out"
-    env = {
-        "PATH": "/usr/bin:/bin",
-        "HOME": str(tmp_path),
-        "JAX_PLATFORMS": "cpu",
-        "PYTHON": sys.executable,
-        "OUT": str(out),
-        "WORK": str(tmp_path / "work"),
-        "EVOCTL_COMPILATION_CACHE": str(tmp_path / "xla"),
-        "ENV": "reacher1d",
-        "BENCH_ARGS": "--smoke",
-        "TRAIN_ARGS": "budget=smoke",
-        "BUDGET_S": "900",
-    }
-    proc = subprocess.run(
-        ["bash", str(SCRIPTS / "gpu_bench.sh")],
-        cwd=SCRIPTS.parent,
-        env=env,
-        capture_output=True,
-        text=True,
+    proc = run_gpu_script(
+        "gpu_bench.sh",
+        tmp_path,
         timeout=1000,
+        ENV="reacher1d",
+        BENCH_ARGS="--smoke",
+        TRAIN_ARGS="budget=smoke",
+        BUDGET_S="900",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     for step in ("bench", "train_cold", "bench_variants", "bench_pd", "train_warm"):

@@ -4,40 +4,26 @@ What must hold there: runs train, eval scores what finished, and $OUT holds at m
 machine returns), the logs and run directories packed without their checkpoints.
 """
 
-import subprocess
-import sys
 import tarfile
 
-from evoctl_cli import SCRIPTS
+from evoctl_cli import run_gpu_script
 
 
 def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
     out = tmp_path / "out"
-    env = {
-        "PATH": "/usr/bin:/bin",
-        "HOME": str(tmp_path),
-        "JAX_PLATFORMS": "cpu",
-        "PYTHON": sys.executable,
-        "OUT": str(out),
-        "WORK": str(tmp_path / "work"),
-        "EVOCTL_COMPILATION_CACHE": str(tmp_path / "xla"),
-        "ENVS": "reacher1d",
-        "METHODS": "torque pd",
-        "JOBS": "2",
-        "SEEDS": "0",
-        "TRAIN_ARGS": "budget=smoke",
-        "EPISODES": "4",
-        "RUN_S": "5",
-        "EVAL_S": "200",
-        "BUDGET_S": "500",
-    }
-    proc = subprocess.run(
-        ["bash", str(SCRIPTS / "gpu_results.sh")],
-        cwd=SCRIPTS.parent,
-        env=env,
-        capture_output=True,
-        text=True,
+    proc = run_gpu_script(
+        "gpu_results.sh",
+        tmp_path,
         timeout=600,
+        ENVS="reacher1d",
+        METHODS="torque pd",
+        JOBS="2",
+        SEEDS="0",
+        TRAIN_ARGS="budget=smoke",
+        EPISODES="4",
+        RUN_S="5",
+        EVAL_S="200",
+        BUDGET_S="500",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     for name in ("reacher1d-torque-seed0", "reacher1d-pd-seed0"):  # JOBS=2

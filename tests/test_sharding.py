@@ -14,6 +14,7 @@ import textwrap
 import jax
 import numpy as np
 import pytest
+from evoctl_cli import run_python
 
 from evoctl import checkpoint, sharding
 from evoctl.algos.pgpe import PGPEConfig
@@ -94,12 +95,8 @@ def test_an_evaluation_trainer_builds_on_a_device_count_that_does_not_divide_the
         "trainer, template = evaluation_trainer(TrainConfig()); "
         "print('REPORT', jax.local_device_count(), template.ppo.env_state.obs.shape[0])"
     )
-    result = subprocess.run(
-        [sys.executable, "-c", script],
-        env={**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=3"},
-        capture_output=True,
-        text=True,
-        timeout=120,
+    result = run_python(
+        "-c", script, env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=3"}, timeout=120
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "REPORT 3 1024" in result.stdout

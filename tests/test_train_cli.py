@@ -170,6 +170,16 @@ def test_resume_of_a_run_cannot_be_swept(tmp_path):
     assert "Traceback" not in swept.stderr
 
 
+def assert_each_phase_compiled_once(result) -> None:
+    """JAX_LOG_COMPILES output: train_chunk, pgpe_phase and evaluate compiled once each, none again on the
+    main thread after compiling ahead."""
+    assert result.returncode == 0, result.stderr[-3000:]
+    output = result.stderr + result.stdout
+    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
+        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
+    assert "compiling it again" not in output  # no fallback from the phases compiled ahead
+
+
 def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
     """A jitted chunk returned the state laid out as P() where the placed state had P('batch') on a
     one-device mesh: a new signature, so the second chunk compiled the PPO phase again (21 s of a 123 s
@@ -185,11 +195,7 @@ def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
         cwd=tmp_path,
         env_extra={"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""},
     )
-    assert result.returncode == 0, result.stderr[-3000:]
-    output = result.stderr + result.stdout
-    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
-        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
-    assert "compiling it again" not in output  # no fallback from the phases compiled ahead
+    assert_each_phase_compiled_once(result)
     # the same from a resume at section 1 (its state restored from the checkpoint)
     shutil.rmtree(tmp_path / "run" / "checkpoints" / "2")
     (tmp_path / "run" / "summary.json").unlink()
@@ -199,9 +205,5 @@ def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
         cwd=tmp_path,
         env_extra={"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""},
     )
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    output = resumed.stderr + resumed.stdout
-    assert "resuming" in output
-    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
-        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
-    assert "compiling it again" not in output  # no fallback from the phases compiled ahead
+    assert_each_phase_compiled_once(resumed)
+    assert "resuming" in resumed.stderr + resumed.stdout

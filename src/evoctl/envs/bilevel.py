@@ -153,10 +153,10 @@ class VecBiLevelEnv:
     Each episode still begins at a start of its own, from the same per-env key stream; on tasks whose
     episodes end at any step (ant, hopper, humanoid...: once terminations spread out in training, some env
     of 1024 may be done on most high-level steps) it computes the resets about once per shortest episode
-    instead of on each high-level step with a done env. A reset is
-    an MJX forward pass, about a simulator step's cost, so on those tasks it saves up to 1 step in 17. The
-    pool is a second MJX state per env in the PPO state and its checkpoints (ant: 11.9 kB an env, 12 MB at
-    1024 envs). The default here is the pool-less reset; `ppo.start_pool` (default true) chooses for training.
+    instead of on each high-level step with a done env. A reset is an MJX forward pass, about a simulator
+    step's cost, so on those tasks it saves up to 1 step in 17. The pool is a second MJX state per env in
+    the PPO state and its checkpoints (ant: 11.9 kB an env, 12 MB at 1024 envs). The default here is the
+    pool-less reset; `ppo.start_pool` (default true) chooses for training.
     """
 
     bilevel: BiLevelEnv
