@@ -315,12 +315,7 @@ def main() -> None:
         }
     result["peak_memory_bytes"] = peak_memory_bytes()
     out = Path(args.out)
-    if args.profile:
-        trace = Path(f"{out}_trace")
-        fresh = trainer.init(jax.random.PRNGKey(0))  # state.ppo went to ppo_phase (donated)
-        profile = profile_ppo_rollouts(trainer, rollouts, fresh, args.ppo_updates, trace)
-        Path(f"{out}_profile.md").write_text("\n".join(profile) + "\n")
-
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
     rows = [
         ("raw physics", result["raw_pgpe_batch"]),
@@ -351,10 +346,10 @@ def main() -> None:
         if f"{phase}_ratio" in result:
             lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
     lines.append(f"PPO phase time in its rollouts: {result['ppo_rollout_share']:.1%} (the rest: GAE, SGD)")
-    rollouts = result["ppo_rollouts"]
+    done_rates = result["ppo_rollouts"]
     lines.append(
-        f"PPO rollouts: {rollouts['dones_per_hl_step']:.1f} episodes end per high-level step; some env's "
-        f"ends on {rollouts['hl_steps_with_a_done']:.0%} of them"
+        f"PPO rollouts: {done_rates['dones_per_hl_step']:.1f} episodes end per high-level step; some env's "
+        f"ends on {done_rates['hl_steps_with_a_done']:.0%} of them"
     )
     for variant, timed in result["ppo_variants"].items():
         if result["raw_ppo_batch"]:
@@ -364,6 +359,15 @@ def main() -> None:
         lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if args.profile:  # after the table is on disk: a profiler that fails on some machine costs only itself
+        trace = Path(f"{out}_trace")
+        try:
+            fresh = trainer.init(jax.random.PRNGKey(0))  # state.ppo went to ppo_phase (donated)
+            profile = profile_ppo_rollouts(trainer, rollouts, fresh, args.ppo_updates, trace)
+        except Exception as error:  # reported in the profile's file; the bench's results stand
+            profile = [f"the profile failed: {type(error).__name__}: {error}"]
+        Path(f"{out}_profile.md").write_text("\n".join(profile) + "\n")
+        print("\n".join(profile))
 
 
 if __name__ == "__main__":
