@@ -23,7 +23,12 @@ hydra:
     dir: runs/${env.name}-${lowlevel.name}-seed${seed}-${now:%Y%m%d-%H%M%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${env.name}-${lowlevel.name}-seed${seed}
+    # One directory per job: its env, low level and seed, then its other overrides, if any
+    # (reacher1d-mlp-seed0,pgpe.generations=2): jobs of a sweep over any key get directories of their own.
+    subdir: ${env.name}-${lowlevel.name}-seed${seed}${evoctl_overrides:${hydra.job.override_dirname}}
   job:
     name: train
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [env, lowlevel, seed, resume, devices]

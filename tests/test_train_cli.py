@@ -1,7 +1,9 @@
 """`evoctl train` end to end through real processes: smoke runs, multirun, bad input, SIGKILL and resume."""
 
+import fcntl
 import json
 import shutil
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +11,7 @@ import pytest
 from evoctl_cli import run_evoctl
 
 from evoctl import checkpoint
+from evoctl.train import LOCK_FILE
 
 SMOKE = ["budget=smoke", "env=reacher1d"]
 
@@ -21,6 +24,26 @@ def assert_same_checkpoint(run_a: Path, run_b: Path, step: int):
     assert leaves_a.keys() == leaves_b.keys()
     for key in leaves_a:
         np.testing.assert_array_equal(leaves_a[key], leaves_b[key], err_msg=key)
+
+
+def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
+    """The (tag, step) points TensorBoard shows of run_dir/tb, and how many the event files hold: read in
+    file order, a session START at step s drops the points read before it at steps >= s (its purge)."""
+    from tensorboardX.proto.event_pb2 import Event
+
+    shown, written = [], 0
+    for path in sorted((run_dir / "tb").glob("events.out.tfevents.*")):
+        data, at = path.read_bytes(), 0
+        while at < len(data):  # TFRecords: length (8 bytes), its crc (4), the event, its crc (4)
+            (length,) = struct.unpack("<Q", data[at : at + 8])
+            event = Event.FromString(data[at + 12 : at + 12 + length])
+            at += 16 + length
+            if event.HasField("session_log") and event.session_log.status == event.session_log.START:
+                shown = [(tag, step) for tag, step in shown if step < event.step]
+            for value in event.summary.value:
+                shown.append((value.tag, event.step))
+                written += 1
+    return shown, written
 
 
 @pytest.mark.parametrize(
@@ -67,7 +90,7 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
         *args,
         f"hydra.run.dir={killed}",
         cwd=tmp_path,
-        env_extra={"EVOCTL_FAULT_KILL_AFTER_SECTION": "1"},
+        env_extra={"EVOCTL_FAULT_KILL_AFTER_SECTION": "1.ppo"},  # section 1's PPO logged, not saved
     )
     assert crashed.returncode == -9  # SIGKILL
     assert checkpoint.complete_steps(killed) == [1] and not (killed / "summary.json").exists()
@@ -87,6 +110,11 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
     rows_resumed = (killed / "metrics.csv").read_text().splitlines()
     strip_timing = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # steps_per_s, wall_s differ
     assert strip_timing(rows_full) == strip_timing(rows_resumed)
+    # TensorBoard shows the redone updates once: the points the killed attempt logged after checkpoint 1
+    # are purged, the event files hold them twice
+    shown_full, _ = tensorboard_points(full)
+    shown_resumed, written = tensorboard_points(killed)
+    assert sorted(shown_resumed) == sorted(shown_full) and written > len(shown_full)
 
 
 @pytest.mark.slow
@@ -162,6 +190,56 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert checkpoint.complete_steps(run) == [1, 2] and (run / "summary.json").is_file()
+
+
+@pytest.mark.slow
+def test_ctrl_c_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_over(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}"]
+    fault = {"EVOCTL_FAULT_KILL_AFTER_SECTION": "0.ppo", "EVOCTL_FAULT_SIGNAL": "INT"}
+    stopped = evoctl(*args, cwd=tmp_path, env_extra=fault)
+    assert stopped.returncode == 130 and "Traceback" not in stopped.stderr
+    assert f"interrupted before its first checkpoint; go on with: evoctl train resume={run}" in stopped.stderr
+    assert checkpoint.complete_steps(run) == [] and "ppo,0," in (run / "metrics.csv").read_text()
+
+    resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "no checkpoint yet: training it from the start" in resumed.stdout + resumed.stderr
+    assert checkpoint.complete_steps(run) == [1, 2] and (run / "summary.json").is_file()
+    rows = (run / "metrics.csv").read_text().splitlines()[1:]
+    iterations = [tuple(r.split(",")[:3]) for r in rows]  # phase, section, iteration
+    assert len(iterations) == len(set(iterations)) > 0  # the interrupted attempt's rows are gone
+    shown, _ = tensorboard_points(run)
+    assert len(shown) == len(set(shown))
+
+
+def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / LOCK_FILE, "w") as lock:  # as a training there holds it
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        lock.write("pid 1234 on elsewhere\n")
+        lock.flush()
+        refused = evoctl("train", *SMOKE, f"hydra.run.dir={run}", cwd=tmp_path, timeout=120)
+    assert refused.returncode == 1 and "Traceback" not in refused.stderr
+    assert f"{run} is in use by pid 1234 on elsewhere" in refused.stderr
+    assert not (run / "checkpoints").exists() and not (run / "config.yaml").exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_over_another_key_gives_each_job_its_own_directory(tmp_path):
+    sweep = tmp_path / "sweep"
+    args = ["-m", *SMOKE, "lowlevel=pd", "budget.sections=1", "ppo.learning_rate=0.0001,0.0003", "seed=0"]
+    result = evoctl("train", *args, "devices=1", f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    runs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
+    assert runs == [  # env, lowlevel, seed and devices are not repeated
+        "reacher1d-pd-seed0,budget.sections=1,budget=smoke,ppo.learning_rate=0.0001",
+        "reacher1d-pd-seed0,budget.sections=1,budget=smoke,ppo.learning_rate=0.0003",
+    ]
+    for name, rate in zip(runs, (1e-4, 3e-4), strict=True):
+        assert checkpoint.complete_steps(sweep / name) == [1]
+        assert f"learning_rate: {rate}" in (sweep / name / "config.yaml").read_text()
 
 
 def test_resume_of_a_run_cannot_be_swept(tmp_path):

@@ -34,14 +34,15 @@ def format_of(meta: dict) -> int:
     return int(meta.get("format", 1))
 
 
-def check_run_dir(run_dir: Path) -> None:
-    """Raises ValueError unless `run_dir` is an evoctl run with at least one complete checkpoint."""
+def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
+    """Raises ValueError unless `run_dir` is an evoctl run (its saved config) with, if `need_checkpoint`, at
+    least one complete checkpoint."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ValueError(f"resume={run_dir}: no such directory")
     if not (run_dir / CONFIG_FILE).is_file():
         raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
-    if latest_step(run_dir) is None:
+    if need_checkpoint and latest_step(run_dir) is None:
         raise ValueError(f"resume={run_dir}: no complete checkpoint under {run_dir / CHECKPOINT_DIR}")
 
 

@@ -40,6 +40,8 @@ def _train(argv: list[str]) -> None:
 
     @hydra.main(config_path=config_dir(), config_name="config", version_base="1.3")
     def train_app(cfg):
+        from hydra.core.hydra_config import HydraConfig
+
         from evoctl.config import to_train_config
         from evoctl.train import run_training
 
@@ -53,10 +55,23 @@ def _train(argv: list[str]) -> None:
         except ValueError as err:
             _discard_unused_run_dir()
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
-        run_training(train_cfg)
+        try:
+            run_training(train_cfg)
+        except KeyboardInterrupt:
+            print(_interrupted(Path(HydraConfig.get().runtime.output_dir)), file=sys.stderr)
+            raise SystemExit(130) from None  # the shell's code for a SIGINT
 
     sys.argv = ["evoctl train", *argv]
     train_app()
+
+
+def _interrupted(run_dir: Path) -> str:
+    """Ctrl-C's one line instead of a traceback out of JAX: where the run can go on from."""
+    from evoctl.checkpoint import latest_step
+
+    step = latest_step(run_dir)
+    done = "before its first checkpoint" if step is None else f"after checkpoint {step}"
+    return f"evoctl train: interrupted {done}; go on with: evoctl train resume={run_dir}"
 
 
 _STARTED = time.time()
@@ -106,7 +121,7 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         raise SystemExit("evoctl train: resume= needs a run directory (or auto)")
     run_dir = Path(resume[-1]).resolve()
     try:
-        check_run_dir(run_dir)
+        check_run_dir(run_dir, need_checkpoint=False)  # killed before its first checkpoint: from the start
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     ignored = [

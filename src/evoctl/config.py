@@ -162,6 +162,19 @@ for _cls in (EnvConfig, LowLevelConfig, PPOConfig, PGPEConfig, AnnealConfig, Bud
 TrainSchema = _mirror(TrainConfig, "TrainSchema")
 
 
+def sweep_subdir_suffix(override_dirname: str) -> str:
+    """`${evoctl_overrides:${hydra.job.override_dirname}}` in conf/config.yaml's sweep subdir: the job's
+    overrides but env, lowlevel and seed (already in the name; Hydra's exclude_keys), as ",key=value,...", or
+    nothing. Without it, the jobs of a sweep over anything else (`-m pgpe.generations=1,2`, `anneal=...`)
+    shared one directory. A "/" in a value (a path) would nest the directory: it becomes "_"."""
+    return f",{override_dirname.replace('/', '_')}" if override_dirname else ""
+
+
+# At import, not in register_schemas: a submitit job resolves its directory in a worker process, which
+# imports this module (the schemas' class) when it unpickles Hydra's state but runs no evoctl code before.
+OmegaConf.register_new_resolver("evoctl_overrides", sweep_subdir_suffix, replace=True)
+
+
 def register_schemas() -> None:
     ConfigStore.instance().store(name="train_schema", node=TrainSchema)
 

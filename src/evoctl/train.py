@@ -10,8 +10,10 @@ run the same sections without the PGPE phase.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
+import fcntl
 import functools
 import importlib.metadata
 import json
@@ -19,6 +21,7 @@ import logging
 import os
 import queue
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -238,7 +241,9 @@ def record_environment(run_dir: Path) -> None:
 class MetricsLog:
     """metrics.csv (one row per PPO update and per PGPE generation) and TensorBoard."""
 
-    def __init__(self, run_dir: Path, keep_sections_below: int, enabled: bool = True):
+    def __init__(
+        self, run_dir: Path, keep_sections_below: int, enabled: bool = True, purge_step: int | None = None
+    ):
         self.enabled = enabled  # False: writes nothing (the processes other than 0 of a multi-process job)
         self.path = run_dir / "metrics.csv"
         if not enabled:
@@ -253,7 +258,9 @@ class MetricsLog:
             writer.writerows(rows)
         from tensorboardX import SummaryWriter
 
-        self.tb = SummaryWriter(str(run_dir / "tb"))
+        # purge_step: TensorBoard drops the earlier event files' points at steps >= it (a resumed run's redone
+        # updates would be drawn twice)
+        self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
 
     def write(self, rows: list[dict]) -> None:
         if not self.enabled:
@@ -282,13 +289,15 @@ def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dic
     ]
 
 
-FAULT_ENV = "EVOCTL_FAULT_KILL_AFTER_SECTION"
+FAULT_ENV, FAULT_SIGNAL_ENV = "EVOCTL_FAULT_KILL_AFTER_SECTION", "EVOCTL_FAULT_SIGNAL"
 
 
-def _fault_injection(completed_sections: int) -> None:
-    """For the resume tests: SIGKILL this process right after the given section's checkpoint."""
-    if os.environ.get(FAULT_ENV) == str(completed_sections):
-        os.kill(os.getpid(), signal.SIGKILL)
+def _fault_injection(point: str) -> None:
+    """For the resume tests: a signal to this process (EVOCTL_FAULT_SIGNAL, default KILL; INT is a Ctrl-C)
+    at the point EVOCTL_FAULT_KILL_AFTER_SECTION names: "N", right after section N's checkpoint, or
+    "N.ppo", after section N's PPO phase (its metrics written, its checkpoint not)."""
+    if os.environ.get(FAULT_ENV) == point:
+        os.kill(os.getpid(), signal.Signals[f"SIG{os.environ.get(FAULT_SIGNAL_ENV, 'KILL')}"])
 
 
 def _run_dir() -> Path:
@@ -306,7 +315,7 @@ FINAL_EVAL_STREAM = 0x46494E
 def _saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
     """The run's saved config, upgraded, and the keys the upgrade added (`config.keys_added_since`)."""
     try:
-        checkpoint.check_run_dir(run_dir)
+        checkpoint.check_run_dir(run_dir, need_checkpoint=False)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
@@ -453,12 +462,50 @@ def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
     return not record.getMessage().startswith("Using JAX default device")
 
 
+LOCK_FILE = ".evoctl.lock"
+
+
+@contextlib.contextmanager
+def _only_writer(run_dir: Path, primary: bool):
+    """Holds an exclusive `flock` on run_dir/.evoctl.lock while the run trains (process 0 of a job, which
+    writes its files): a second training in the same directory (two sweep jobs given one subdir, or the same
+    command started twice) stops at once instead of interleaving its checkpoints and metrics with this one's.
+    The kernel drops the lock when the process dies, so a killed run leaves nothing to clean up."""
+    if not primary:
+        yield
+        return
+    with open(run_dir / LOCK_FILE, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "another process"
+            raise SystemExit(
+                f"evoctl train: {run_dir} is in use by {holder}, training there now; two jobs must not share "
+                "a run directory (hydra.run.dir, or a sweep's hydra.sweep.subdir: by default it holds each "
+                "job's overrides)"
+            ) from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary."""
     logging.getLogger("absl").setLevel(logging.WARNING)  # Orbax logs every file it writes at INFO
     logging.getLogger().addFilter(_not_mjx_device_notice)
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
     run_dir.mkdir(parents=True, exist_ok=True)
+    with _only_writer(run_dir, jax.process_index() == 0):
+        return _train_in(cfg, run_dir)
+
+
+def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
@@ -475,11 +522,14 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / "summary.json").read_text())
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
+        if not start:
+            log.info("%s has no checkpoint yet: training it from the start, with its saved config", run_dir)
     else:
         if latest is not None:
             raise SystemExit(
                 f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
-                f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir"
+                f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir (in a sweep: "
+                "hydra.sweep.dir or hydra.sweep.subdir)"
             )
         if primary:
             OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
@@ -497,7 +547,10 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
     ckpt = checkpoint.RunCheckpointer(run_dir)
-    metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary)
+    # Resumed: TensorBoard hides what the interrupted attempt logged after the checkpoint (its last row has
+    # sim_steps == counters["sim_steps"]), as metrics.csv drops those rows.
+    purge = counters["sim_steps"] + 1 if resuming else None
+    metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
     substeps = trainer.bilevel.substeps
     ppo_batch = cfg.ppo.batch_size
     total_sim = sections * (
@@ -590,6 +643,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 returns = [r["train/return"] for r in rows if np.isfinite(r["train/return"])]
                 chunk_return = float(np.mean(returns)) if returns else float("nan")
                 progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
+            _fault_injection(f"{section}.ppo")
             pgpe_state = state.pgpe
             if trainer.trainable:
                 alpha_pgpe = trainer.alpha((section + 1) / sections)
@@ -630,7 +684,7 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
                 "alpha_next": trainer.alpha((section + 1) / sections),
             }
             ckpt.save(section + 1, sharding.to_host(state), meta)
-            _fault_injection(section + 1)
+            _fault_injection(str(section + 1))
             log.info(
                 "section %d/%d done: %d sim steps, %.0f s",
                 section + 1,
