@@ -24,7 +24,7 @@ hydra:
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     # One directory per job: its env, low level and seed, then its other overrides, if any
-    # (reacher1d-mlp-seed0,pgpe.generations=2): jobs of a sweep over any key get directories of their own.
+    # (reacher1d-mlp-seed0+pgpe.generations=2): jobs of a sweep over any key get directories of their own.
     subdir: ${env.name}-${lowlevel.name}-seed${seed}${evoctl_overrides:${hydra.job.override_dirname}}
   job:
     name: train
@@ -32,3 +32,4 @@ hydra:
     config:
       override_dirname:
         exclude_keys: [env, lowlevel, seed, resume, devices]
+        item_sep: "+"

@@ -1,6 +1,7 @@
 """`evoctl eval` end to end through real processes, on a budget=smoke sweep of two baselines and EvoControl;
 plus its command line and run discovery in-process."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -20,12 +21,15 @@ from evoctl.evaluate import (
     episode_keys,
     find_runs,
     make_random_rollout,
+    method_labels,
     method_name,
     parse_args,
 )
 
 EPISODES = 8
-RUNS = ("reacher1d-mlp-seed0", "reacher1d-pd-seed0", "reacher1d-torque-seed0")
+# the sweep's job directories: env, low level, seed, then the job's other overrides
+RUNS = tuple(f"reacher1d-{method}-seed0+budget=smoke" for method in ("mlp", "pd", "torque"))
+PD_RUN = RUNS[1]
 
 
 evoctl = run_evoctl
@@ -53,7 +57,7 @@ def sweep(tmp_path_factory) -> Path:
 def make_bad_runs(sweep: Path, broken: Path) -> None:
     """A corrupt checkpoint, one of a config this version cannot build, and a run without checkpoints."""
     corrupt = broken / "corrupt-pd"
-    shutil.copytree(sweep / "reacher1d-pd-seed0", corrupt)
+    shutil.copytree(sweep / PD_RUN, corrupt)
     step = checkpoint.latest_step(corrupt)
     data = [p for p in (corrupt / "checkpoints" / str(step) / "state").rglob("*") if p.is_file()]
     data = [p for p in data if "/d/" in str(p)]
@@ -61,13 +65,20 @@ def make_bad_runs(sweep: Path, broken: Path) -> None:
     for path in data:
         path.write_bytes(path.read_bytes()[:10])
     incompatible = broken / "incompatible-torque"
-    shutil.copytree(sweep / "reacher1d-torque-seed0", incompatible)
+    shutil.copytree(sweep / RUNS[2], incompatible)
     meta_file = incompatible / "checkpoints" / str(step) / "meta" / "metadata"
     meta = json.loads(meta_file.read_text())
     meta["config"]["ppo"]["future_option"] = 1
     meta_file.write_text(json.dumps(meta))
-    (broken / "no-checkpoint").mkdir()
-    shutil.copy(sweep / "reacher1d-pd-seed0" / "config.yaml", broken / "no-checkpoint" / "config.yaml")
+    (broken / "no-checkpoint").mkdir()  # as a run killed before its first checkpoint leaves it
+    for name in ("config.yaml", "versions.json"):
+        shutil.copy(sweep / PD_RUN / name, broken / "no-checkpoint" / name)
+    copy = broken / "copy-of-pd"  # the same training (config and seed), stopped one checkpoint earlier
+    shutil.copytree(sweep / PD_RUN, copy)
+    shutil.rmtree(copy / "checkpoints" / str(step))
+    conf = broken / "conf"  # Hydra's config folder of a source tree: a config.yaml, not a run
+    conf.mkdir()
+    shutil.copy(sweep / PD_RUN / "config.yaml", conf / "config.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +159,17 @@ def test_bad_runs_are_reported_by_name_and_skipped(evaluated):
     stderr = results["out_a"].stderr
     broken = root / "broken"
     lines = [line for line in stderr.splitlines() if "skipped" in line]
-    assert any(f"{broken / 'corrupt-pd'}: checkpoint 2 is partial or corrupt" in line for line in lines)
+    corrupt = broken / "corrupt-pd"
+    assert any(
+        f"{corrupt}: checkpoint 2 is partial or corrupt" in line
+        and f"move {corrupt / 'checkpoints' / '2'} aside to evaluate checkpoint 1 instead" in line
+        for line in lines
+    )
+    assert any(
+        f"{broken / 'copy-of-pd'}: the same config and seed as {root / 'sweep' / PD_RUN} "
+        "(checkpoint 2; this one's: 1), which is scored instead" in line
+        for line in lines
+    )
     assert any(
         f"{broken / 'incompatible-torque'}: checkpoint 2 has an incompatible config" in line
         and "future_option" in line
@@ -156,7 +177,8 @@ def test_bad_runs_are_reported_by_name_and_skipped(evaluated):
     )
     assert any(f"{broken / 'no-checkpoint'}: no complete checkpoint" in line for line in lines)
     assert f"{root / 'empty'}: no evoctl run here" in stderr
-    assert "3 of 6 run(s) evaluated, 3 skipped" in stderr
+    assert "3 of 7 run(s) evaluated, 4 skipped" in stderr
+    assert str(broken / "conf") not in stderr  # not taken for a run
     assert "Traceback" not in stderr and "Event loop is closed" not in stderr
 
 
@@ -172,7 +194,7 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     assert "overwrite=true" in refused.stderr and "Traceback" not in refused.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
-    pd_run = root / "sweep" / "reacher1d-pd-seed0"
+    pd_run = root / "sweep" / PD_RUN
     replaced = evoctl(
         "eval", f"runs={pd_run}", f"episodes={EPISODES}", f"out={out}", "overwrite=true", cwd=root
     )
@@ -192,7 +214,7 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
     root, _ = evaluated
     result = evoctl(
         "eval",
-        f"runs={root / 'sweep' / 'reacher1d-mlp-seed0'}",
+        f"runs={root / 'sweep' / 'reacher1d-mlp-seed0+budget=smoke'}",
         f"episodes={EPISODES}",
         f"reference={root / 'out_a' / 'summary.csv'}",
         f"out={root / 'out_d'}",
@@ -249,6 +271,11 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
     (tmp_path / "s1" / ".hydra").mkdir()
     (tmp_path / "s1" / ".hydra" / "config.yaml").write_text("hidden: true\n")
     (tmp_path / "nothing").mkdir()
+    (tmp_path / "conf").mkdir()  # a config.yaml alone is Hydra's, not a run
+    (tmp_path / "conf" / "config.yaml").write_text("defaults: []\n")
+    (tmp_path / "killed" / "early").mkdir(parents=True)  # a run killed before its first checkpoint is one
+    (tmp_path / "killed" / "early" / "config.yaml").write_text("seed: 0\n")
+    (tmp_path / "killed" / "early" / "versions.json").write_text("{}\n")
     runs, problems = find_runs(
         [
             str(tmp_path / "s*"),
@@ -256,14 +283,20 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
             str(tmp_path / "s1" / "a-seed0"),
             str(tmp_path / "nothing"),
             str(tmp_path / "gone"),
+            str(tmp_path / "conf"),
+            str(tmp_path / "killed"),
         ]
     )
     found = [str(p.relative_to(tmp_path.resolve())) for p in runs]
-    assert found == ["s1/a-seed0", "s1/a-seed1", "s2/deep/b-seed0", "single"]  # deduplicated, sorted
+    assert found == ["killed/early", "s1/a-seed0", "s1/a-seed1", "s2/deep/b-seed0", "single"]  # sorted, once
+    nothing = (
+        "no evoctl run here (a run directory holds config.yaml and checkpoints/; a sweep directory holds "
+        "run directories)"
+    )
     assert problems == [
-        f"{tmp_path / 'nothing'}: no evoctl run here (a run directory holds config.yaml and checkpoints/; "
-        "a sweep directory holds run directories)",
+        f"{tmp_path / 'nothing'}: {nothing}",
         f"runs={tmp_path / 'gone'}: no such file or directory",
+        f"{tmp_path / 'conf'}: {nothing}",
     ]
 
 
@@ -275,6 +308,34 @@ def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
     assert method_name(cfg("mlp", schedule="fixed", value=0.25)) == "mlp[fixed=0.25]"
     assert method_name(cfg("mlp", schedule="step", steps=3)) == "mlp[step=3]"
     assert method_name(cfg("pd", schedule="none")) == "pd"  # baselines run at alpha = 1 anyway
+
+
+def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
+    base = TrainConfig()
+    generations = lambda n, seed: dataclasses.replace(
+        base, seed=seed, pgpe=dataclasses.replace(base.pgpe, generations=n)
+    )
+    pd_run = dataclasses.replace(base, lowlevel=LowLevelConfig("pd"))
+    runs = [
+        (Path("a"), generations(8, 0)),
+        (Path("b"), generations(8, 1)),
+        (Path("c"), generations(2, 0)),
+        (Path("d"), dataclasses.replace(pd_run, devices=2)),  # devices: how it ran, not what it trained
+        (Path("e"), dataclasses.replace(pd_run, seed=1)),
+    ]
+    labels = method_labels(runs)
+    assert labels == {
+        Path("a"): "mlp{pgpe.generations=8}",
+        Path("b"): "mlp{pgpe.generations=8}",
+        Path("c"): "mlp{pgpe.generations=2}",
+        Path("d"): "pd",
+        Path("e"): "pd",
+    }
+    episodes = pd.DataFrame(
+        [("reacher1d", "pd", seed, run, 1, 0, 1.0, 0.0) for seed, run in ((0, "x"), (0, "y"), (1, "z"))],
+        columns=list(scores.EPISODE_COLUMNS),
+    )
+    assert scores.compute_method_returns(episodes)["n_seeds"].tolist() == [2]  # seeds, not directories
 
 
 def test_random_reference_is_a_random_torque_at_every_simulator_step():

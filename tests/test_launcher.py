@@ -112,7 +112,7 @@ def test_a_submitit_local_sweep_runs_each_seed_in_its_own_process(tmp_path):
     out, err = sweeper.communicate(timeout=900)
     assert sweeper.returncode == 0, err[-4000:]
     runs = sorted(p.name for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
-    assert runs == ["reacher1d-mlp-seed0", "reacher1d-mlp-seed1"]
+    assert runs == ["reacher1d-mlp-seed0+budget=smoke", "reacher1d-mlp-seed1+budget=smoke"]
     job_ids = set()
     for seed, name in enumerate(runs):
         run = sweep / name

@@ -123,14 +123,14 @@ def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_ru
     args = ["-m", *SMOKE, "lowlevel=pd", "seed=0,1", "resume=auto", f"hydra.sweep.dir={sweep}"]
     killed = evoctl("train", *args, cwd=tmp_path, env_extra={"EVOCTL_FAULT_KILL_AFTER_SECTION": "1"})
     assert killed.returncode == -9  # SIGKILL in seed 0's job, after its section 1; seed 1 never started
-    assert checkpoint.complete_steps(sweep / "reacher1d-pd-seed0") == [1]
-    assert not (sweep / "reacher1d-pd-seed1").exists()
+    assert checkpoint.complete_steps(sweep / "reacher1d-pd-seed0+budget=smoke") == [1]
+    assert not (sweep / "reacher1d-pd-seed1+budget=smoke").exists()
 
     result = evoctl("train", *args, cwd=tmp_path)  # the same command again: seed 0 goes on, seed 1 starts
     assert result.returncode == 0, result.stderr[-3000:]
     assert "resuming" in result.stderr + result.stdout
     runs = sorted(p.name for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
-    assert runs == ["reacher1d-pd-seed0", "reacher1d-pd-seed1"]
+    assert runs == ["reacher1d-pd-seed0+budget=smoke", "reacher1d-pd-seed1+budget=smoke"]
     for name in runs:
         run = sweep / name
         assert checkpoint.complete_steps(run) == [1, 2]
@@ -234,8 +234,8 @@ def test_a_sweep_over_another_key_gives_each_job_its_own_directory(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     runs = sorted(p.name for p in sweep.iterdir() if p.is_dir())
     assert runs == [  # env, lowlevel, seed and devices are not repeated
-        "reacher1d-pd-seed0,budget.sections=1,budget=smoke,ppo.learning_rate=0.0001",
-        "reacher1d-pd-seed0,budget.sections=1,budget=smoke,ppo.learning_rate=0.0003",
+        "reacher1d-pd-seed0+budget.sections=1+budget=smoke+ppo.learning_rate=0.0001",
+        "reacher1d-pd-seed0+budget.sections=1+budget=smoke+ppo.learning_rate=0.0003",
     ]
     for name, rate in zip(runs, (1e-4, 3e-4), strict=True):
         assert checkpoint.complete_steps(sweep / name) == [1]

@@ -164,10 +164,12 @@ TrainSchema = _mirror(TrainConfig, "TrainSchema")
 
 def sweep_subdir_suffix(override_dirname: str) -> str:
     """`${evoctl_overrides:${hydra.job.override_dirname}}` in conf/config.yaml's sweep subdir: the job's
-    overrides but env, lowlevel and seed (already in the name; Hydra's exclude_keys), as ",key=value,...", or
+    overrides but env, lowlevel and seed (already in the name; Hydra's exclude_keys) as "+key=value+...", or
     nothing. Without it, the jobs of a sweep over anything else (`-m pgpe.generations=1,2`, `anneal=...`)
-    shared one directory. A "/" in a value (a path) would nest the directory: it becomes "_"."""
-    return f",{override_dirname.replace('/', '_')}" if override_dirname else ""
+    shared one directory. "+" (Hydra's item_sep there) keeps "," out of the name, which `evoctl eval runs=`
+    splits on; a "/" (a path) or "," (a list) inside a value becomes "_"."""
+    items = override_dirname.replace("/", "_").replace(",", "_").split("+")
+    return "".join(f"+{item}" for item in items if item)
 
 
 # At import, not in register_schemas: a submitit job resolves its directory in a worker process, which

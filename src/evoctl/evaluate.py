@@ -31,7 +31,7 @@ import pandas as pd
 
 from evoctl import checkpoint, scores
 from evoctl.checkpoint import brief_error
-from evoctl.config import EnvConfig, TrainConfig, to_train_config, upgrade_saved_config
+from evoctl.config import EnvConfig, TrainConfig, to_dict, to_train_config, upgrade_saved_config
 from evoctl.envs import EvoEnv, make_env
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.plots import plot_scores
@@ -118,8 +118,15 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
     return EvalArgs(runs=tuple(runs), **values)
 
 
+def is_run_dir(path: Path) -> bool:
+    """config.yaml and what `evoctl train` writes beside it from its start (versions.json, checkpoints/): a
+    folder of Hydra configs (a source tree's conf/) is not a run."""
+    marks = (path / "versions.json").is_file() or (path / checkpoint.CHECKPOINT_DIR).is_dir()
+    return (path / checkpoint.CONFIG_FILE).is_file() and marks
+
+
 def _find_in(path: Path, depth: int) -> list[Path]:
-    if (path / checkpoint.CONFIG_FILE).is_file():
+    if is_run_dir(path):
         return [path]
     if depth == 0 or not path.is_dir():
         return []
@@ -200,6 +207,16 @@ def _fill_empty(template_leaf):
     return template_leaf
 
 
+def _earlier_checkpoint_hint(run_dir: Path, step: int) -> str:
+    """Where a damaged latest checkpoint can be gone back from (evaluation never picks an older one itself:
+    the table would mix training lengths without saying so)."""
+    earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
+    if not earlier:
+        return "; it has no earlier checkpoint"
+    where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
+    return f"; move {where} aside to evaluate checkpoint {earlier[-1]} instead"
+
+
 def restore_run(run_dir: Path) -> RestoredRun:
     """The latest complete checkpoint of `run_dir`: config from its meta, state from its template.
     Raises RunError saying what is wrong (no checkpoint, unreadable, incompatible config)."""
@@ -214,6 +231,7 @@ def restore_run(run_dir: Path) -> RestoredRun:
     except Exception as err:
         raise RunError(
             f"checkpoint {step} is partial or corrupt: its meta does not read ({brief_error(err)})"
+            f"{_earlier_checkpoint_hint(run_dir, step)}"
         ) from err
     try:
         cfg = to_train_config(upgrade_saved_config(meta["config"]))
@@ -226,6 +244,7 @@ def restore_run(run_dir: Path) -> RestoredRun:
         gc.collect()  # let the other failed reads of this checkpoint report (muted) now
         raise RunError(
             f"checkpoint {step} is partial or corrupt, or does not match its config ({brief_error(err)})"
+            f"{_earlier_checkpoint_hint(run_dir, step)}"
         ) from err
     state = jax.tree.map(_fill_empty, state)
     return RestoredRun(run_dir, step, cfg, state, finished=step >= cfg.budget.sections)
@@ -403,10 +422,9 @@ def evaluate_runs(
 ) -> tuple[pd.DataFrame, dict[str, EnvConfig], list[str]]:
     """Restores and evaluates every run. Returns the episode rows of the evaluated ones, per env name the
     env config of its first run (J_random's; runs that disagree are reported) and a line per skipped run."""
-    frames, skipped = [], []
+    frames, skipped, evaluated = [], [], []
     env_cfgs: dict[str, EnvConfig] = {}
     task = progress.add_task("checkpoints", total=len(run_dirs), status="")
-    seeds: dict[tuple[str, str, int], Path] = {}
     for i, run_dir in enumerate(run_dirs, 1):
         progress.update(task, status=run_dir.name)
         t0 = time.perf_counter()
@@ -422,10 +440,8 @@ def evaluate_runs(
             progress.update(task, advance=1)
             continue
         frames.append(frame)
+        evaluated.append((run_dir, run.cfg, run.step))
         key = (run.cfg.env.name, method_name(run.cfg), run.cfg.seed)
-        if key in seeds:
-            log.warning("%s and %s are both %s/%s seed %d: pooled as two seeds", seeds[key], run_dir, *key)
-        seeds.setdefault(key, run_dir)
         first_env = env_cfgs.setdefault(run.cfg.env.name, run.cfg.env)
         if run.cfg.env != first_env:
             log.warning(
@@ -458,10 +474,72 @@ def evaluate_runs(
             run_dir,
         )
         progress.update(task, advance=1)
+    labels = method_labels([(run_dir, cfg) for run_dir, cfg, _ in evaluated])
+    kept = _drop_repeated_runs(evaluated, labels, skipped)
+    frames = [
+        frame.assign(method=labels[run_dir])
+        for frame, (run_dir, _, _) in zip(frames, evaluated, strict=True)
+        if run_dir in kept
+    ]
     episodes = (
         pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(scores.EPISODE_COLUMNS))
     )
     return episodes, env_cfgs, skipped
+
+
+def _flat_config(cfg: TrainConfig) -> dict[str, object]:
+    """The run's config as dotted keys, but the fields that do not change what it trains (RUN_ONLY_FIELDS)."""
+
+    def flat(tree: dict, prefix: str = "") -> dict[str, object]:
+        items: dict[str, object] = {}
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                items.update(flat(value, f"{prefix}{key}."))
+            else:
+                items[f"{prefix}{key}"] = value
+        return items
+
+    return {k: v for k, v in flat(to_dict(cfg)).items() if k not in RUN_ONLY_FIELDS}
+
+
+def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
+    """Each run's method in the outputs: `method_name`, and where runs of the same env and method differ in
+    their configs (but seed, resume, devices), the keys that differ: `mlp{pgpe.generations=2}`. So an
+    ablation sweep's variants are scored apart, never pooled as seeds of one method."""
+    groups: dict[tuple[str, str], list[tuple[Path, dict]]] = {}
+    for run_dir, cfg in runs:
+        groups.setdefault((cfg.env.name, method_name(cfg)), []).append((run_dir, _flat_config(cfg)))
+    labels = {}
+    for (_, method), members in groups.items():
+        keys = sorted({k for _, flat in members for k in flat})
+        differ = [k for k in keys if len({repr(flat.get(k)) for _, flat in members}) > 1]
+        for run_dir, flat in members:
+            detail = ",".join(f"{k}={flat.get(k)}" for k in differ)
+            labels[run_dir] = f"{method}{{{detail}}}" if differ else method
+    return labels
+
+
+def _drop_repeated_runs(
+    evaluated: list[tuple[Path, TrainConfig, int]], labels: dict[Path, str], skipped: list[str]
+) -> set[Path]:
+    """The runs to score: of several with the same env, method label and seed (the same training: a copy, or
+    a run started twice), the one trained furthest (the first of them by path on a tie); the others go to
+    `skipped`. Two copies of one run would count as two seeds and narrow the CI with the same episodes."""
+    best: dict[tuple[str, str, int], tuple[Path, int]] = {}
+    for run_dir, cfg, step in evaluated:
+        key = (cfg.env.name, labels[run_dir], cfg.seed)
+        if key not in best or step > best[key][1]:
+            best[key] = (run_dir, step)
+    kept = {run_dir for run_dir, _ in best.values()}
+    for run_dir, cfg, step in evaluated:
+        if run_dir not in kept:
+            other, other_step = best[(cfg.env.name, labels[run_dir], cfg.seed)]
+            skipped.append(
+                f"{run_dir}: the same config and seed as {other} (checkpoint {other_step}; this one's: "
+                f"{step}), which is scored instead"
+            )
+            log.warning("skipped %s", skipped[-1])
+    return kept
 
 
 def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs) -> None:

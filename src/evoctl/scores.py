@@ -26,6 +26,7 @@ SUMMARY_COLUMNS = (
     "mean_return",
     "return_ci_low",
     "return_ci_high",
+    "mean_violations",
     "normalized_score",
     "score_ci_low",
     "score_ci_high",
@@ -80,7 +81,8 @@ def compute_normalized(returns, random_return, best_return):
 
 
 def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per (env, method): n_seeds (runs), n_episodes (finite returns) and the mean return with its CI."""
+    """Per (env, method): n_seeds (distinct training seeds), n_episodes (finite returns), the mean return
+    with its CI and the mean safety violations per episode (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
         mean, low, high = compute_ci(group["return"])
@@ -88,14 +90,24 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
             {
                 "env": env,
                 "method": method,
-                "n_seeds": int(group["run_dir"].nunique()),
+                "n_seeds": int(group["seed"].nunique()),
                 "n_episodes": int(np.isfinite(group["return"].to_numpy(np.float64)).sum()),
                 "mean_return": mean,
                 "return_ci_low": low,
                 "return_ci_high": high,
+                "mean_violations": float(np.nanmean(group["violations"].to_numpy(np.float64))),
             }
         )
-    columns = ["env", "method", "n_seeds", "n_episodes", "mean_return", "return_ci_low", "return_ci_high"]
+    columns = [
+        "env",
+        "method",
+        "n_seeds",
+        "n_episodes",
+        "mean_return",
+        "return_ci_low",
+        "return_ci_high",
+        "mean_violations",
+    ]
     return pd.DataFrame(rows, columns=columns)
 
 
@@ -280,4 +292,12 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
             f"| {env} | {ref['random_return']:.3f} | {ref['best_baseline_return']:.3f} | "
             f"{ref['best_baseline_method'] or '—'} |"
         )
+    unsafe = [env for env in envs if (cells.loc[env]["mean_violations"] > 0).any()]
+    if unsafe:  # the safety tasks: what each method's return cost in violations
+        lines += ["", "Mean safety violations per episode:", ""]
+        lines += ["| Environment | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+        for env in unsafe:
+            row = cells.loc[env]
+            cols = [f"{row.loc[m, 'mean_violations']:.2f}" if m in row.index else "—" for m in methods]
+            lines.append(f"| {env} | " + " | ".join(cols) + " |")
     return "\n".join(lines) + "\n"
