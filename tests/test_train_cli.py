@@ -156,9 +156,17 @@ def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_ru
     again = evoctl("train", *args, cwd=tmp_path)  # both complete: nothing to do
     assert again.returncode == 0 and (sweep / runs[0] / "checkpoints" / "2").stat().st_mtime_ns == saved
     assert (again.stderr + again.stdout).count("is complete (resume=auto): nothing to do") == 2
-    # the same directory, another config: refused, naming what differs
+    # the same directory, another config (a sweep's job would get its own: its overrides name it): refused,
+    # naming what differs
     other = evoctl(
-        "train", *args[:-3], "seed=0", "resume=auto", "ppo.learning_rate=1e-3", args[-1], cwd=tmp_path
+        "train",
+        *SMOKE,
+        "lowlevel=pd",
+        "seed=0",
+        "resume=auto",
+        "ppo.learning_rate=1e-3",
+        f"hydra.run.dir='{sweep / runs[0]}'",  # quoted: the job's directory name holds "=" (Hydra's grammar)
+        cwd=tmp_path,
     )
     assert other.returncode != 0 and "ppo.learning_rate=0.001 (saved: 0.0003)" in other.stderr + other.stdout
 
@@ -240,6 +248,10 @@ def test_a_sweep_over_another_key_gives_each_job_its_own_directory(tmp_path):
     for name, rate in zip(runs, (1e-4, 3e-4), strict=True):
         assert checkpoint.complete_steps(sweep / name) == [1]
         assert f"learning_rate: {rate}" in (sweep / name / "config.yaml").read_text()
+    # such a directory (with "+" and "=") is what resume= is given, unquoted
+    again = evoctl("train", f"resume={sweep / runs[0]}", cwd=tmp_path, timeout=120)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "is complete (resume=" in again.stdout + again.stderr
 
 
 def test_resume_of_a_run_cannot_be_swept(tmp_path):

@@ -135,7 +135,13 @@ def _resume_overrides(argv: list[str]) -> list[str]:
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
     rest = [a for a in argv if not a.startswith("resume=")]
-    return [*rest, f"resume={run_dir}", f"hydra.run.dir={run_dir}"]
+    quoted = _hydra_quoted(str(run_dir))  # a sweep job's directory holds "=" (its overrides)
+    return [*rest, f"resume={quoted}", f"hydra.run.dir={quoted}"]
+
+
+def _hydra_quoted(value: str) -> str:
+    """`value` as a quoted string of Hydra's override grammar, which refuses "=", "," or spaces unquoted."""
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
 
 
 def _envs(argv: list[str]) -> None:
