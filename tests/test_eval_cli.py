@@ -13,7 +13,7 @@ import pytest
 from evoctl_cli import run_evoctl
 
 from evoctl import checkpoint, scores
-from evoctl.config import AnnealConfig, LowLevelConfig, TrainConfig
+from evoctl.config import AnnealConfig, EnvConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
@@ -312,24 +312,29 @@ def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
 
 def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
     base = TrainConfig()
-    generations = lambda n, seed: dataclasses.replace(
-        base, seed=seed, pgpe=dataclasses.replace(base.pgpe, generations=n)
+    generations = lambda n, seed, env="reacher1d": dataclasses.replace(
+        base, seed=seed, env=EnvConfig(env), pgpe=dataclasses.replace(base.pgpe, generations=n)
     )
     pd_run = dataclasses.replace(base, lowlevel=LowLevelConfig("pd"))
     runs = [
         (Path("a"), generations(8, 0)),
         (Path("b"), generations(8, 1)),
         (Path("c"), generations(2, 0)),
+        (Path("f"), generations(8, 0, env="safety_reacher")),  # one method: one label on every env
         (Path("d"), dataclasses.replace(pd_run, devices=2)),  # devices: how it ran, not what it trained
-        (Path("e"), dataclasses.replace(pd_run, seed=1)),
+        # a baseline ignores the anneal and PGPE: the same training
+        (Path("e"), dataclasses.replace(pd_run, seed=1, anneal=AnnealConfig("none"))),
+        (Path("g"), dataclasses.replace(pd_run, pgpe=dataclasses.replace(base.pgpe, generations=2))),
     ]
     labels = method_labels(runs)
     assert labels == {
         Path("a"): "mlp{pgpe.generations=8}",
         Path("b"): "mlp{pgpe.generations=8}",
         Path("c"): "mlp{pgpe.generations=2}",
+        Path("f"): "mlp{pgpe.generations=8}",
         Path("d"): "pd",
         Path("e"): "pd",
+        Path("g"): "pd",
     }
     episodes = pd.DataFrame(
         [("reacher1d", "pd", seed, run, 1, 0, 1.0, 0.0) for seed, run in ((0, "x"), (0, "y"), (1, "z"))],

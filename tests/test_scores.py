@@ -208,3 +208,32 @@ def test_table_has_envs_as_rows_methods_as_columns_and_the_best_in_bold(episodes
     assert ant[2].startswith("100.0 ± ")
     hopper = next(line for line in lines if line.startswith("| hopper |")).split(" | ")
     assert hopper[1] == "—"  # no pd run on hopper
+    assert not any("violations" in line for line in lines)  # no safety task: no violations table
+
+
+def test_safety_violations_are_averaged_per_method_and_tabled_for_safety_tasks_only():
+    episodes = make_episodes(
+        {("safety_reacher", m, 0): [1.0, 2.0] for m in ("pd", "mlp")} | {("ant", "pd", 0): [3.0]}
+    )
+    episodes.loc[(episodes["env"] == "safety_reacher") & (episodes["method"] == "mlp"), "violations"] = [
+        1.0,
+        4.0,
+    ]
+    method_returns = scores.compute_method_returns(episodes)
+    violations = method_returns.set_index(["env", "method"])["mean_violations"]
+    assert violations.to_dict() == {
+        ("ant", "pd"): 0.0,
+        ("safety_reacher", "mlp"): 2.5,
+        ("safety_reacher", "pd"): 0.0,
+    }
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "safety_reacher": 0.0})
+    )
+    lines = scores.format_table(summary).splitlines()
+    at = lines.index("Mean safety violations per episode:")
+    assert lines[at + 2 : at + 5] == [
+        "| Environment | pd | mlp |",
+        "|---|---:|---:|",
+        "| safety_reacher | 0.00 | 2.50 |",
+    ]
+    assert len(lines) == at + 5  # ant has none: not in it

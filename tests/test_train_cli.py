@@ -72,10 +72,28 @@ def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message
     assert not (tmp_path / "run").exists()  # nor a directory left that looks like a run
 
 
-def test_resume_of_a_directory_that_is_not_a_run(tmp_path):
-    (tmp_path / "empty").mkdir()
-    result = evoctl("train", f"resume={tmp_path / 'empty'}", cwd=tmp_path, timeout=120)
-    assert result.returncode != 0 and "not an evoctl run directory" in result.stderr
+@pytest.mark.parametrize(
+    "files, message",
+    [
+        ({}, "not an evoctl run directory (no config.yaml)"),
+        (
+            {"config.yaml": "defaults: []\n"},
+            "not an evoctl run directory (a config.yaml without versions.json",
+        ),
+        (  # a finished run whose checkpoints were left behind (gpu_results.sh's results.tgz)
+            {"config.yaml": "seed: 0\n", "versions.json": "{}", "summary.json": "{}"},
+            "the run finished (summary.json) but its checkpoints are gone",
+        ),
+    ],
+)
+def test_resume_of_a_directory_that_is_not_a_run(tmp_path, files, message):
+    run = tmp_path / "run"
+    run.mkdir()
+    for name, text in files.items():
+        (run / name).write_text(text)
+    result = evoctl("train", f"resume={run}", cwd=tmp_path, timeout=120)
+    assert result.returncode != 0 and message in result.stderr and "Traceback" not in result.stderr
+    assert sorted(p.name for p in run.iterdir()) == sorted(files)  # nothing written into it
 
 
 @pytest.mark.slow

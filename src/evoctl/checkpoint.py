@@ -24,6 +24,8 @@ import orbax.checkpoint as ocp
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_DIR = "checkpoints"
+VERSIONS_FILE = "versions.json"  # written by `evoctl train` at its start (train.record_environment)
+SUMMARY_FILE = "summary.json"  # written when it has finished
 # The layout of the saved state, in every checkpoint's meta. 1 (no "format" key): before PPO's reward
 # normalization, whose statistics (PPOState.return_normalizer, .return_trace) format 2 added. 3: the env
 # state may hold a start pool (VecState.starts, .starts_used; ppo.start_pool), which format 2's never does.
@@ -42,8 +44,20 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
         raise ValueError(f"resume={run_dir}: no such directory")
     if not (run_dir / CONFIG_FILE).is_file():
         raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
-    if need_checkpoint and latest_step(run_dir) is None:
+    latest = latest_step(run_dir)
+    if need_checkpoint and latest is None:
         raise ValueError(f"resume={run_dir}: no complete checkpoint under {run_dir / CHECKPOINT_DIR}")
+    if latest is None:  # only a run killed before its first checkpoint may start over
+        if not (run_dir / VERSIONS_FILE).is_file():
+            raise ValueError(
+                f"resume={run_dir}: not an evoctl run directory (a {CONFIG_FILE} without {VERSIONS_FILE} "
+                f"or {CHECKPOINT_DIR}/)"
+            )
+        if (run_dir / SUMMARY_FILE).is_file():
+            raise ValueError(
+                f"resume={run_dir}: the run finished ({SUMMARY_FILE}) but its checkpoints are gone; "
+                "nothing to resume from (train it again in another directory)"
+            )
 
 
 def _not_read_only_notice(record: logging.LogRecord) -> bool:

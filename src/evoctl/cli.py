@@ -7,6 +7,7 @@ place that sees a DictConfig: it turns it into the frozen `TrainConfig` before a
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import sys
 import time
@@ -71,7 +72,7 @@ def _interrupted(run_dir: Path) -> str:
 
     step = latest_step(run_dir)
     done = "before its first checkpoint" if step is None else f"after checkpoint {step}"
-    return f"evoctl train: interrupted {done}; go on with: evoctl train resume={run_dir}"
+    return f"evoctl train: interrupted {done}; go on with: evoctl train resume={shlex.quote(str(run_dir))}"
 
 
 _STARTED = time.time()
@@ -140,8 +141,9 @@ def _resume_overrides(argv: list[str]) -> list[str]:
 
 
 def _hydra_quoted(value: str) -> str:
-    """`value` as a quoted string of Hydra's override grammar, which refuses "=", "," or spaces unquoted."""
-    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    """`value` as a quoted string of Hydra's override grammar, which refuses "=", "," or spaces unquoted (in
+    quotes a backslash escapes only a quote)."""
+    return "'" + value.replace("'", "\\'") + "'"
 
 
 def _envs(argv: list[str]) -> None:

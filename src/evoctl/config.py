@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import math
 import typing
 from typing import Any
@@ -167,9 +168,13 @@ def sweep_subdir_suffix(override_dirname: str) -> str:
     overrides but env, lowlevel and seed (already in the name; Hydra's exclude_keys) as "+key=value+...", or
     nothing. Without it, the jobs of a sweep over anything else (`-m pgpe.generations=1,2`, `anneal=...`)
     shared one directory. "+" (Hydra's item_sep there) keeps "," out of the name, which `evoctl eval runs=`
-    splits on; a "/" (a path) or "," (a list) inside a value becomes "_"."""
-    items = override_dirname.replace("/", "_").replace(",", "_").split("+")
-    return "".join(f"+{item}" for item in items if item)
+    splits on; "/", ",", "[" and "]" inside a value become "_"; a long suffix is cut, with a digest."""
+    for char in "/,[]":  # a path or a list: no nested directory, no "," (runs=) or glob brackets (eval)
+        override_dirname = override_dirname.replace(char, "_")
+    suffix = "".join(f"+{item}" for item in override_dirname.split("+") if item)
+    if len(suffix) > 180:  # a file name has at most 255 bytes: the start, then a digest of the whole
+        suffix = f"{suffix[:160]}+{hashlib.sha1(suffix.encode()).hexdigest()[:12]}"
+    return suffix
 
 
 # At import, not in register_schemas: a submitit job resolves its directory in a worker process, which

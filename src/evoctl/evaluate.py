@@ -121,7 +121,7 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
 def is_run_dir(path: Path) -> bool:
     """config.yaml and what `evoctl train` writes beside it from its start (versions.json, checkpoints/): a
     folder of Hydra configs (a source tree's conf/) is not a run."""
-    marks = (path / "versions.json").is_file() or (path / checkpoint.CHECKPOINT_DIR).is_dir()
+    marks = (path / checkpoint.VERSIONS_FILE).is_file() or (path / checkpoint.CHECKPOINT_DIR).is_dir()
     return (path / checkpoint.CONFIG_FILE).is_file() and marks
 
 
@@ -141,7 +141,8 @@ def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
     problems = []
     for pattern in patterns:
         expanded = str(Path(pattern).expanduser())
-        matches = sorted(glob.glob(expanded)) if glob.has_magic(expanded) else [expanded]
+        literal = Path(expanded).exists() or not glob.has_magic(expanded)  # a run named "...=[64_64]"
+        matches = [expanded] if literal else sorted(glob.glob(expanded))
         matches = [Path(m) for m in matches if Path(m).exists()]
         if not matches:
             problems.append(f"runs={pattern}: no such file or directory")
@@ -487,8 +488,11 @@ def evaluate_runs(
     return episodes, env_cfgs, skipped
 
 
-def _flat_config(cfg: TrainConfig) -> dict[str, object]:
-    """The run's config as dotted keys, but the fields that do not change what it trains (RUN_ONLY_FIELDS)."""
+def _training_keys(cfg: TrainConfig) -> dict[str, object]:
+    """The config keys, dotted, that can tell two runs of one method apart in the table: all but those that
+    do not change what a run trains (RUN_ONLY_FIELDS), the env's (rows, not columns), the anneal's
+    (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
+    from evoctl.controllers import CONTROLLERS
 
     def flat(tree: dict, prefix: str = "") -> dict[str, object]:
         items: dict[str, object] = {}
@@ -499,18 +503,23 @@ def _flat_config(cfg: TrainConfig) -> dict[str, object]:
                 items[f"{prefix}{key}"] = value
         return items
 
-    return {k: v for k, v in flat(to_dict(cfg)).items() if k not in RUN_ONLY_FIELDS}
+    trains = CONTROLLERS[cfg.lowlevel.name].func.trainable  # a partial of the controller class
+    unread = ("env.", "anneal.") + (() if trains else ("pgpe.",))
+    return {
+        k: v for k, v in flat(to_dict(cfg)).items() if k not in RUN_ONLY_FIELDS and not k.startswith(unread)
+    }
 
 
 def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
-    """Each run's method in the outputs: `method_name`, and where runs of the same env and method differ in
-    their configs (but seed, resume, devices), the keys that differ: `mlp{pgpe.generations=2}`. So an
-    ablation sweep's variants are scored apart, never pooled as seeds of one method."""
-    groups: dict[tuple[str, str], list[tuple[Path, dict]]] = {}
+    """Each run's method in the outputs: `method_name`, and where runs of that method (on any env) differ in
+    what they train (`_training_keys`), the keys that differ: `mlp{pgpe.generations=2}`. So an ablation
+    sweep's variants are scored apart, never pooled as seeds of one method, and a method is one column of
+    the table across its envs."""
+    groups: dict[str, list[tuple[Path, dict]]] = {}
     for run_dir, cfg in runs:
-        groups.setdefault((cfg.env.name, method_name(cfg)), []).append((run_dir, _flat_config(cfg)))
+        groups.setdefault(method_name(cfg), []).append((run_dir, _training_keys(cfg)))
     labels = {}
-    for (_, method), members in groups.items():
+    for method, members in groups.items():
         keys = sorted({k for _, flat in members for k in flat})
         differ = [k for k in keys if len({repr(flat.get(k)) for _, flat in members}) > 1]
         for run_dir, flat in members:
@@ -522,18 +531,20 @@ def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
 def _drop_repeated_runs(
     evaluated: list[tuple[Path, TrainConfig, int]], labels: dict[Path, str], skipped: list[str]
 ) -> set[Path]:
-    """The runs to score: of several with the same env, method label and seed (the same training: a copy, or
-    a run started twice), the one trained furthest (the first of them by path on a tie); the others go to
-    `skipped`. Two copies of one run would count as two seeds and narrow the CI with the same episodes."""
-    best: dict[tuple[str, str, int], tuple[Path, int]] = {}
+    """The runs to score: of several with the same env and env options, method label and seed (the same
+    training: a copy, or a run started twice), the one trained furthest (the first of them by path on a
+    tie); the others go to `skipped`. Two copies of one run would count as two seeds and narrow the CI with
+    the same episodes."""
+    training = lambda run_dir, cfg: (cfg.env.name, env_options(cfg.env), labels[run_dir], cfg.seed)
+    best: dict[tuple, tuple[Path, int]] = {}
     for run_dir, cfg, step in evaluated:
-        key = (cfg.env.name, labels[run_dir], cfg.seed)
+        key = training(run_dir, cfg)
         if key not in best or step > best[key][1]:
             best[key] = (run_dir, step)
     kept = {run_dir for run_dir, _ in best.values()}
     for run_dir, cfg, step in evaluated:
         if run_dir not in kept:
-            other, other_step = best[(cfg.env.name, labels[run_dir], cfg.seed)]
+            other, other_step = best[training(run_dir, cfg)]
             skipped.append(
                 f"{run_dir}: the same config and seed as {other} (checkpoint {other_step}; this one's: "
                 f"{step}), which is scored instead"

@@ -235,7 +235,7 @@ def environment_info() -> dict:
 
 def record_environment(run_dir: Path) -> None:
     """versions.json: `environment_info()`."""
-    checkpoint.write_json(run_dir / "versions.json", environment_info())
+    checkpoint.write_json(run_dir / checkpoint.VERSIONS_FILE, environment_info())
 
 
 class MetricsLog:
@@ -318,8 +318,14 @@ def _saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
         checkpoint.check_run_dir(run_dir, need_checkpoint=False)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
-    saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
-    return to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
+    try:
+        saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
+        return to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
+    except Exception as err:
+        raise SystemExit(
+            f"evoctl train: {run_dir / checkpoint.CONFIG_FILE} is not a config this evoctl can build "
+            f"({checkpoint.brief_error(err)})"
+        ) from None
 
 
 def restore_train_state(
@@ -466,17 +472,19 @@ LOCK_FILE = ".evoctl.lock"
 
 
 @contextlib.contextmanager
-def _only_writer(run_dir: Path, primary: bool):
-    """Holds an exclusive `flock` on run_dir/.evoctl.lock while the run trains (process 0 of a job, which
-    writes its files): a second training in the same directory (two sweep jobs given one subdir, or the same
-    command started twice) stops at once instead of interleaving its checkpoints and metrics with this one's.
-    The kernel drops the lock when the process dies, so a killed run leaves nothing to clean up."""
-    if not primary:
+def _only_writer(run_dir: Path, guard: bool):
+    """Holds an exclusive `flock` on run_dir/.evoctl.lock while the run trains (if `guard`): a second
+    training in the same directory (two sweep jobs given one subdir, or one command started twice) stops at
+    once instead of interleaving its checkpoints and metrics with this one's. The kernel drops the lock when
+    the process dies, so a killed run leaves nothing to clean up. On a filesystem without flock (Lustre
+    without -o flock, NFS without lockd) the run trains unguarded, with a warning."""
+    if not guard:
         yield
         return
     with open(run_dir / LOCK_FILE, "a+") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            locked = True
         except BlockingIOError:
             lock.seek(0)
             holder = lock.read().strip() or "another process"
@@ -485,14 +493,21 @@ def _only_writer(run_dir: Path, primary: bool):
                 "a run directory (hydra.run.dir, or a sweep's hydra.sweep.subdir: by default it holds each "
                 "job's overrides)"
             ) from None
-        lock.seek(0)
-        lock.truncate()
-        lock.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
-        lock.flush()
+        except OSError as err:
+            log.warning(
+                "%s: cannot lock it (%s); training without the guard against a second writer", run_dir, err
+            )
+            locked = False
+        if locked:
+            lock.seek(0)
+            lock.truncate()
+            lock.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+            lock.flush()
         try:
             yield
         finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+            if locked:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
@@ -501,7 +516,9 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     logging.getLogger().addFilter(_not_mjx_device_notice)
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
     run_dir.mkdir(parents=True, exist_ok=True)
-    with _only_writer(run_dir, jax.process_index() == 0):
+    # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
+    # others wait in their first collective), so those jobs train unguarded.
+    with _only_writer(run_dir, jax.process_count() == 1):
         return _train_in(cfg, run_dir)
 
 
@@ -518,9 +535,9 @@ def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
         start = latest or 0
         if cfg.resume == AUTO_RESUME:
             _check_same_run(cfg, saved, run_dir, added)
-        if start >= saved.budget.sections and (run_dir / "summary.json").is_file():
+        if start >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file():
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
-            return json.loads((run_dir / "summary.json").read_text())
+            return json.loads((run_dir / checkpoint.SUMMARY_FILE).read_text())
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
         if not start:
             log.info("%s has no checkpoint yet: training it from the start, with its saved config", run_dir)
@@ -549,7 +566,9 @@ def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
     ckpt = checkpoint.RunCheckpointer(run_dir)
     # Resumed: TensorBoard hides what the interrupted attempt logged after the checkpoint (its last row has
     # sim_steps == counters["sim_steps"]), as metrics.csv drops those rows.
-    purge = counters["sim_steps"] + 1 if resuming else None
+    # (always: a run that starts over in a directory of an attempt killed before its first checkpoint, with
+    # resume=auto, has that attempt's points there at any step; on an empty tb/ it purges nothing)
+    purge = counters["sim_steps"] + 1
     metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
     substeps = trainer.bilevel.substeps
     ppo_batch = cfg.ppo.batch_size
@@ -712,7 +731,8 @@ def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
         plot_learning_curves(
             run_dir / "metrics.csv", run_dir / "curves.png", f"{cfg.env.name} / {cfg.lowlevel.name}"
         )
-        checkpoint.write_json(run_dir / "summary.json", summary)  # last: resume=auto reads it as "complete"
+        # last: resume=auto reads it as "complete"
+        checkpoint.write_json(run_dir / checkpoint.SUMMARY_FILE, summary)
     log.info(
         "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
         summary["eval/return"],
