@@ -20,8 +20,9 @@
 # 7. the same training at seed 1: the persistent cache warm
 #
 # Everything is written under W (WORK, or a fresh scratch folder); $OUT gets a few files, since the device
-# machine returns at most 8: the bench tables and JSON, and gpu_bench.tgz with every log and run directory less
-# its checkpoints.
+# machine returns at most 8: the bench tables and steps.txt (each step's exit status and time, the runs'
+# wall_s), refreshed after every step so that a call cut short still returns what was done, and at the end
+# gpu_bench.tgz with every log, the JSON and each run directory less its checkpoints.
 set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
@@ -33,7 +34,10 @@ step() {  # step <name> <min seconds left> <command...>: runs it bounded by the 
   local name=$1 need=$2; shift 2
   if [ "$(left)" -lt "$need" ]; then echo "$name: skipped, $(left) s left"; return; fi
   timeout "$(left)" "$@" > "$W/$name.log" 2>&1
-  echo "$name: rc $? at $(($(date +%s) - t0)) s"
+  echo "$name: rc $? at $(($(date +%s) - t0)) s" | tee -a "$W/steps.log"
+  # what is done so far into $OUT now: a call cut short by the device's limit still returns it
+  cp "$W"/bench_*.md "$OUT"/ 2>/dev/null
+  { cat "$W/steps.log"; grep -H '"wall_s"\|"eval/return"' "$W"/runs/*/summary.json; } > "$OUT/steps.txt" 2>/dev/null
 }
 train=("$PY" -m evoctl train env="$ENV" lowlevel=mlp "${train_args[@]}")  # the paper-scale EvoControl run, then seed= and its dir
 if [ -n "${QUICK:-}" ]; then  # a short call: the paper-scale run first (its metrics.csv has both phases' rates)

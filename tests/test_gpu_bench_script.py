@@ -28,6 +28,8 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     returned = sorted(p.name for p in out.iterdir())
     assert len(returned) <= 8 and "gpu_bench.tgz" in returned, returned
     assert "bench_reacher1d_profile.md" in returned and "bench_reacher1d_variants.md" in returned
+    steps = (out / "steps.txt").read_text()
+    assert "bench: rc 0" in steps and "train_warm: rc 0" in steps and '"wall_s"' in steps
     variants = (out / "bench_reacher1d_variants.md").read_text()
     assert "unroll=2" in variants and "start_pool=false" in variants
     with tarfile.open(out / "gpu_bench.tgz") as tgz:
