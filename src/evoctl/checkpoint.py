@@ -36,6 +36,13 @@ def format_of(meta: dict) -> int:
     return int(meta.get("format", 1))
 
 
+def is_run_dir(path: Path) -> bool:
+    """config.yaml and what `evoctl train` writes beside it from its start (versions.json, checkpoints/): a
+    folder of Hydra configs (a source tree's conf/) is not a run."""
+    marks = (path / VERSIONS_FILE).is_file() or (path / CHECKPOINT_DIR).is_dir()
+    return (path / CONFIG_FILE).is_file() and marks
+
+
 def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
     """Raises ValueError unless `run_dir` is an evoctl run (its saved config) with, if `need_checkpoint`, at
     least one complete checkpoint."""
@@ -48,7 +55,7 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
     if need_checkpoint and latest is None:
         raise ValueError(f"resume={run_dir}: no complete checkpoint under {run_dir / CHECKPOINT_DIR}")
     if latest is None:  # only a run killed before its first checkpoint may start over
-        if not (run_dir / VERSIONS_FILE).is_file():
+        if not is_run_dir(run_dir):
             raise ValueError(
                 f"resume={run_dir}: not an evoctl run directory (a {CONFIG_FILE} without {VERSIONS_FILE} "
                 f"or {CHECKPOINT_DIR}/)"

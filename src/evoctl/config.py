@@ -247,3 +247,14 @@ def keys_added_since(data: dict) -> set[str]:
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:
     """Plain, JSON/YAML-ready dict of a TrainConfig (tuples as lists)."""
     return OmegaConf.to_container(OmegaConf.create(dataclasses.asdict(cfg)))
+
+
+def flat_keys(tree: dict, prefix: str = "") -> dict[str, Any]:
+    """A nested dict (`to_dict`'s) as {dotted key: leaf value}; sorted keys sort as the nesting does."""
+    items: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            items.update(flat_keys(value, f"{prefix}{key}."))
+        else:
+            items[f"{prefix}{key}"] = value
+    return items

@@ -31,7 +31,7 @@ import pandas as pd
 
 from evoctl import checkpoint, scores
 from evoctl.checkpoint import brief_error
-from evoctl.config import EnvConfig, TrainConfig, to_dict, to_train_config, upgrade_saved_config
+from evoctl.config import EnvConfig, TrainConfig, flat_keys, to_dict, to_train_config, upgrade_saved_config
 from evoctl.envs import EvoEnv, make_env
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.plots import plot_scores
@@ -118,15 +118,8 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
     return EvalArgs(runs=tuple(runs), **values)
 
 
-def is_run_dir(path: Path) -> bool:
-    """config.yaml and what `evoctl train` writes beside it from its start (versions.json, checkpoints/): a
-    folder of Hydra configs (a source tree's conf/) is not a run."""
-    marks = (path / checkpoint.VERSIONS_FILE).is_file() or (path / checkpoint.CHECKPOINT_DIR).is_dir()
-    return (path / checkpoint.CONFIG_FILE).is_file() and marks
-
-
 def _find_in(path: Path, depth: int) -> list[Path]:
-    if is_run_dir(path):
+    if checkpoint.is_run_dir(path):
         return [path]
     if depth == 0 or not path.is_dir():
         return []
@@ -494,20 +487,10 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
     from evoctl.controllers import CONTROLLERS
 
-    def flat(tree: dict, prefix: str = "") -> dict[str, object]:
-        items: dict[str, object] = {}
-        for key, value in tree.items():
-            if isinstance(value, dict):
-                items.update(flat(value, f"{prefix}{key}."))
-            else:
-                items[f"{prefix}{key}"] = value
-        return items
-
     trains = CONTROLLERS[cfg.lowlevel.name].func.trainable  # a partial of the controller class
     unread = ("env.", "anneal.") + (() if trains else ("pgpe.",))
-    return {
-        k: v for k, v in flat(to_dict(cfg)).items() if k not in RUN_ONLY_FIELDS and not k.startswith(unread)
-    }
+    keys = flat_keys(to_dict(cfg))
+    return {k: v for k, v in keys.items() if k not in RUN_ONLY_FIELDS and not k.startswith(unread)}
 
 
 def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:

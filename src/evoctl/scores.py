@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 EPISODE_COLUMNS = ("env", "method", "seed", "run_dir", "checkpoint_step", "episode", "return", "violations")
-SUMMARY_COLUMNS = (
+METHOD_RETURN_COLUMNS = (  # compute_method_returns': the first columns of summary.csv
     "env",
     "method",
     "n_seeds",
@@ -27,6 +27,9 @@ SUMMARY_COLUMNS = (
     "return_ci_low",
     "return_ci_high",
     "mean_violations",
+)
+SUMMARY_COLUMNS = (
+    *METHOD_RETURN_COLUMNS,
     "normalized_score",
     "score_ci_low",
     "score_ci_high",
@@ -98,17 +101,7 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
                 "mean_violations": float(np.nanmean(group["violations"].to_numpy(np.float64))),
             }
         )
-    columns = [
-        "env",
-        "method",
-        "n_seeds",
-        "n_episodes",
-        "mean_return",
-        "return_ci_low",
-        "return_ci_high",
-        "mean_violations",
-    ]
-    return pd.DataFrame(rows, columns=columns)
+    return pd.DataFrame(rows, columns=list(METHOD_RETURN_COLUMNS))
 
 
 def compute_best_baselines(method_returns: pd.DataFrame) -> pd.DataFrame:

@@ -38,7 +38,14 @@ from omegaconf import OmegaConf
 from evoctl import checkpoint, sharding
 from evoctl.algos import pgpe
 from evoctl.algos.ppo import PPO, PPOState
-from evoctl.config import TrainConfig, keys_added_since, to_dict, to_train_config, upgrade_saved_config
+from evoctl.config import (
+    TrainConfig,
+    flat_keys,
+    keys_added_since,
+    to_dict,
+    to_train_config,
+    upgrade_saved_config,
+)
 from evoctl.controllers import make_controller
 from evoctl.envs import make_env
 from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
@@ -388,16 +395,14 @@ def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: 
         )
 
 
-def _differing_keys(a: dict, b: dict, prefix: str = "", skip: set[str] = frozenset()) -> list[str]:
+def _differing_keys(a: dict, b: dict, skip: set[str] = frozenset()) -> list[str]:
     """'key=ours (saved: theirs)' for each dotted key whose values differ, but those in `skip`."""
-    keys = []
-    for key in sorted(set(a) | set(b)):
-        x, y = a.get(key), b.get(key)
-        if isinstance(x, dict) and isinstance(y, dict):
-            keys += _differing_keys(x, y, f"{prefix}{key}.", skip)
-        elif x != y and f"{prefix}{key}" not in skip:
-            keys.append(f"{prefix}{key}={x!r} (saved: {y!r})")
-    return keys
+    ours, theirs = flat_keys(a), flat_keys(b)
+    return [
+        f"{key}={ours.get(key)!r} (saved: {theirs.get(key)!r})"
+        for key in sorted(set(ours) | set(theirs))
+        if ours.get(key) != theirs.get(key) and key not in skip
+    ]
 
 
 def _abstract(tree: Any, layout: bool = True) -> Any:
@@ -564,10 +569,9 @@ def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
     ckpt = checkpoint.RunCheckpointer(run_dir)
-    # Resumed: TensorBoard hides what the interrupted attempt logged after the checkpoint (its last row has
-    # sim_steps == counters["sim_steps"]), as metrics.csv drops those rows.
-    # (always: a run that starts over in a directory of an attempt killed before its first checkpoint, with
-    # resume=auto, has that attempt's points there at any step; on an empty tb/ it purges nothing)
+    # TensorBoard hides what an interrupted attempt logged after the checkpoint (whose last row has sim_steps
+    # == counters["sim_steps"]), as metrics.csv drops those rows. On every start: resume=auto after a kill
+    # before the first checkpoint starts over at 0; on an empty tb/ it purges nothing.
     purge = counters["sim_steps"] + 1
     metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
     substeps = trainer.bilevel.substeps
