@@ -8,7 +8,7 @@
 #     JAX_PLATFORMS=cpu bash scripts/gpu_results.sh                # a dry run on a CPU
 #
 # A run that would start with less than RUN_S seconds left is not started; one stopped at the deadline keeps its
-# latest checkpoint, which eval scores as unfinished (its checkpoint_step says so). The eval's time is reserved
+# latest checkpoint, which eval scores as unfinished (n_unfinished in summary.csv, † in table.md). The eval's time is reserved
 # (EVAL_S). $OUT gets table.md, summary.csv, episodes.csv, scores.png and results.tgz (every log and run
 # directory less its checkpoints): the device machine returns at most 8 files.
 #

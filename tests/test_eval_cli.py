@@ -112,10 +112,12 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     for _, run in episodes.groupby("run_dir"):
         assert list(run["episode"]) == list(range(EPISODES))
         assert (run["checkpoint_step"] == 2).all() and (run["seed"] == 0).all()
+        assert (run["budget_sections"] == 2).all()  # finished: no run of the table is marked
     assert sorted(Path(p).name for p in episodes["run_dir"].unique()) == list(RUNS)
     table = (out / "table.md").read_text().splitlines()
     assert "| Environment | pd | torque | mlp |" in table
     assert any(line.startswith("| reacher1d | ") and " ± " in line for line in table)
+    assert not any(scores.UNFINISHED_MARK in line for line in table)
     png = (out / "scores.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
@@ -126,6 +128,7 @@ def test_best_baseline_scores_100_random_scores_0_and_cis_contain_means(evaluate
     summary = pd.read_csv(root / "out_a" / "summary.csv").set_index("method")
     assert list(summary.index) == ["pd", "torque", "mlp"]
     assert (summary["n_seeds"] == 1).all() and (summary["n_episodes"] == EPISODES).all()
+    assert (summary["n_unfinished"] == 0).all()
     best = summary["best_baseline_method"].iloc[0]
     assert (summary["best_baseline_method"] == best).all() and best in ("pd", "torque")
     assert summary.loc[best, "mean_return"] == summary.loc[["pd", "torque"], "mean_return"].max()
@@ -337,7 +340,7 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         Path("g"): "pd",
     }
     episodes = pd.DataFrame(
-        [("reacher1d", "pd", seed, run, 1, 0, 1.0, 0.0) for seed, run in ((0, "x"), (0, "y"), (1, "z"))],
+        [("reacher1d", "pd", seed, run, 1, 2, 0, 1.0, 0.0) for seed, run in ((0, "x"), (0, "y"), (1, "z"))],
         columns=list(scores.EPISODE_COLUMNS),
     )
     assert scores.compute_method_returns(episodes)["n_seeds"].tolist() == [2]  # seeds, not directories

@@ -20,6 +20,7 @@ def make_episodes(returns_by_run: dict[tuple[str, str, int], list[float]]) -> pd
                     "seed": seed,
                     "run_dir": f"/runs/{env}-{method}-seed{seed}",
                     "checkpoint_step": 8,
+                    "budget_sections": 8,
                     "episode": episode,
                     "return": value,
                     "violations": 0.0,
@@ -237,3 +238,23 @@ def test_safety_violations_are_averaged_per_method_and_tabled_for_safety_tasks_o
         "| safety_reacher | 0.00 | 2.50 |",
     ]
     assert len(lines) == at + 5  # ant has none: not in it
+
+
+def test_unfinished_runs_are_counted_and_marked_in_the_table(episodes):
+    episodes = episodes[episodes["method"] != "mlp[none]"].copy()
+    cut = (episodes["env"] == "ant") & (episodes["method"] == "mlp") & (episodes["seed"] == 1)
+    episodes.loc[cut, "checkpoint_step"] = 5  # of 8: a run stopped before its budget's end
+    method_returns = scores.compute_method_returns(episodes)
+    unfinished = method_returns.set_index(["env", "method"])["n_unfinished"]
+    assert unfinished[("ant", "mlp")] == 1 and unfinished.drop(("ant", "mlp")).eq(0).all()
+    assert method_returns.set_index(["env", "method"]).loc[("ant", "mlp"), "n_seeds"] == 3  # still scored
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 40.0})
+    )
+    lines = scores.format_table(summary).splitlines()
+    ant = next(line for line in lines if line.startswith("| ant |")).split(" | ")
+    assert ant[3].endswith(f"**{scores.UNFINISHED_MARK} |") and scores.UNFINISHED_MARK not in ant[2]
+    hopper = next(line for line in lines if line.startswith("| hopper |"))
+    assert scores.UNFINISHED_MARK not in hopper
+    notes = [line for line in lines if line.startswith(scores.UNFINISHED_MARK.strip())]
+    assert len(notes) == 1 and notes[0].endswith("(unfinished): ant/mlp 1 of 3 seeds.")

@@ -262,6 +262,7 @@ def evaluate_run(run: RestoredRun, episodes: int, seed: int) -> pd.DataFrame:
             "seed": run.cfg.seed,
             "run_dir": str(run.run_dir),
             "checkpoint_step": run.step,
+            "budget_sections": run.cfg.budget.sections,
             "episode": np.arange(episodes),
             "return": np.asarray(result["return"], np.float64),
             "violations": np.asarray(result["violations"], np.float64),

@@ -17,11 +17,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-EPISODE_COLUMNS = ("env", "method", "seed", "run_dir", "checkpoint_step", "episode", "return", "violations")
+EPISODE_COLUMNS = (
+    "env",
+    "method",
+    "seed",
+    "run_dir",
+    "checkpoint_step",  # the sections its checkpoint was trained for
+    "budget_sections",  # the sections its config asks for: a run with fewer is unfinished
+    "episode",
+    "return",
+    "violations",
+)
 METHOD_RETURN_COLUMNS = (  # compute_method_returns': the first columns of summary.csv
     "env",
     "method",
     "n_seeds",
+    "n_unfinished",  # runs scored from a checkpoint before the end of their budget
     "n_episodes",
     "mean_return",
     "return_ci_low",
@@ -46,6 +57,7 @@ RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "reference", "
 RANDOM_REFERENCE = "torques-v2"
 Z_95 = 1.959963984540054  # the standard normal's 97.5% quantile
 EVOCONTROL_PREFIX = "mlp"
+UNFINISHED_MARK = " †"  # table.md: the cell's score includes unfinished runs
 REFERENCE_METHOD = "(reference)"  # best_baseline_method when J_best came from a reference CSV without one
 
 
@@ -84,16 +96,19 @@ def compute_normalized(returns, random_return, best_return):
 
 
 def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per (env, method): n_seeds (distinct training seeds), n_episodes (finite returns), the mean return
-    with its CI and the mean safety violations per episode (0 on the tasks without)."""
+    """Per (env, method): n_seeds (distinct training seeds), n_unfinished (runs whose checkpoint is before
+    the end of their budget), n_episodes (finite returns), the mean return with its CI and the mean safety
+    violations per episode (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
         mean, low, high = compute_ci(group["return"])
+        unfinished = group.loc[group["checkpoint_step"] < group["budget_sections"], "run_dir"]
         rows.append(
             {
                 "env": env,
                 "method": method,
                 "n_seeds": int(group["seed"].nunique()),
+                "n_unfinished": int(unfinished.nunique()),
                 "n_episodes": int(np.isfinite(group["return"].to_numpy(np.float64)).sum()),
                 "mean_return": mean,
                 "return_ci_low": low,
@@ -237,6 +252,15 @@ def add_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episo
     return pd.concat(parts, ignore_index=True).sort_values(["env", "env_options", "seed", "episodes"])
 
 
+def _unfinished_counts(summary: pd.DataFrame) -> str:
+    """`ant/mlp 1 of 3 seeds, ...` for the rows of summary with unfinished runs."""
+    rows = summary[summary["n_unfinished"] > 0]
+    return ", ".join(
+        f"{r.env}/{r.method} {r.n_unfinished} of {r.n_seeds} seed{'s' if r.n_seeds != 1 else ''}"
+        for r in rows.itertuples()
+    )
+
+
 def format_cell(score: float, low: float, high: float) -> str:
     if not np.isfinite(score):
         return "n/a"
@@ -268,7 +292,8 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
                 continue
             r = row.loc[method]
             cell = format_cell(r["normalized_score"], r["score_ci_low"], r["score_ci_high"])
-            cols.append(f"**{cell}**" if r["normalized_score"] == best else cell)
+            cell = f"**{cell}**" if r["normalized_score"] == best else cell
+            cols.append(cell + UNFINISHED_MARK if r["n_unfinished"] > 0 else cell)
         lines.append(f"| {env} | " + " | ".join(cols) + " |")
     refs = summary.drop_duplicates("env").set_index("env").loc[envs]
     lines += [
@@ -276,6 +301,15 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
         "seeds ± the 95% CI half-width (normal approximation).",
+        *(
+            [
+                "",
+                f"{UNFINISHED_MARK.strip()} includes runs scored from a checkpoint before the end of their budget "
+                f"(unfinished): {_unfinished_counts(summary)}.",
+            ]
+            if (summary["n_unfinished"] > 0).any()
+            else []
+        ),
         "",
         "| Environment | J_random | J_best | best baseline |",
         "|---|---:|---:|---|",
