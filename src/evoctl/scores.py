@@ -304,8 +304,8 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
         *(
             [
                 "",
-                f"{UNFINISHED_MARK.strip()} includes runs scored from a checkpoint before the end of their budget "
-                f"(unfinished): {_unfinished_counts(summary)}.",
+                f"{UNFINISHED_MARK.strip()} includes runs scored from a checkpoint before the end of their "
+                f"budget (unfinished): {_unfinished_counts(summary)}.",
             ]
             if (summary["n_unfinished"] > 0).any()
             else []
