@@ -19,6 +19,9 @@ resume: null
 devices: null
 
 hydra:
+  # .hydra/ (the composed config, Hydra's and the overrides) is written by evoctl once the job holds its
+  # directory (cli._save_hydra_files): Hydra writes it before the job starts, over a running job's.
+  output_subdir: null
   run:
     dir: runs/${env.name}-${lowlevel.name}-seed${seed}-${now:%Y%m%d-%H%M%S}
   sweep:

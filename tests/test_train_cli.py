@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from evoctl_cli import run_evoctl
+from omegaconf import OmegaConf
 
 from evoctl import checkpoint
 from evoctl.train import LOCK_FILE
@@ -164,6 +165,11 @@ def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_ru
         assert list((run / "tb").glob("events.out.tfevents.*"))
         versions = json.loads((run / "versions.json").read_text())
         assert versions["packages"]["jax"] and "git_commit" in versions
+        seed = runs.index(name)  # runs: seed 0's, seed 1's
+        hydra_files = run / ".hydra"  # written by evoctl, once the job holds the directory
+        assert OmegaConf.load(hydra_files / "config.yaml").seed == seed
+        assert OmegaConf.load(hydra_files / "hydra.yaml").hydra.job.override_dirname == "budget=smoke"
+        assert f"seed={seed}" in OmegaConf.load(hydra_files / "overrides.yaml")
     seeds = [json.loads((sweep / n / "summary.json").read_text())["eval/return"] for n in runs]
     assert seeds[0] != seeds[1]
     # the resumed seed 0 has the rows of the uninterrupted seed 1: section 0's once (kept, not redone)
@@ -241,7 +247,8 @@ def test_ctrl_c_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_
 
 def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
     run = tmp_path / "run"
-    run.mkdir()
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "overrides.yaml").write_text("- the running job's\n")
     with open(run / LOCK_FILE, "w") as lock:  # as a training there holds it
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         lock.write("pid 1234 on elsewhere\n")
@@ -250,6 +257,7 @@ def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
     assert refused.returncode == 1 and "Traceback" not in refused.stderr
     assert f"{run} is in use by pid 1234 on elsewhere" in refused.stderr
     assert not (run / "checkpoints").exists() and not (run / "config.yaml").exists()
+    assert (run / ".hydra" / "overrides.yaml").read_text() == "- the running job's\n"  # its record kept
 
 
 @pytest.mark.slow

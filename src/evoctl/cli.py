@@ -57,13 +57,36 @@ def _train(argv: list[str]) -> None:
             _discard_unused_run_dir()
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
         try:
-            run_training(train_cfg)
+            run_training(train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir))
         except KeyboardInterrupt:
             print(_interrupted(Path(HydraConfig.get().runtime.output_dir)), file=sys.stderr)
             raise SystemExit(130) from None  # the shell's code for a SIGINT
 
     sys.argv = ["evoctl train", *argv]
     train_app()
+
+
+HYDRA_FILES_DIR = ".hydra"
+
+
+def _save_hydra_files(task_cfg, run_dir: Path) -> None:
+    """Hydra's record of the job (config.yaml, hydra.yaml, overrides.yaml in .hydra/), written once the job
+    holds its directory: conf/config.yaml turns Hydra's own writing off (hydra.output_subdir: null), which
+    comes before the task and so would overwrite a running job's record from a second job refused there."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    hydra_cfg = HydraConfig.get()
+    if hydra_cfg.output_subdir is not None:  # the user asked Hydra for it: Hydra has written it
+        return
+    out = run_dir / HYDRA_FILES_DIR
+    out.mkdir(exist_ok=True)
+    for name, node in (
+        ("config.yaml", task_cfg),
+        ("hydra.yaml", OmegaConf.create({"hydra": hydra_cfg})),
+        ("overrides.yaml", hydra_cfg.overrides.task),
+    ):
+        OmegaConf.save(node, out / name)
 
 
 def _interrupted(run_dir: Path) -> str:

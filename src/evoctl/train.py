@@ -515,8 +515,11 @@ def _only_writer(run_dir: Path, guard: bool):
                 fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
-    """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary."""
+def run_training(
+    cfg: TrainConfig, run_dir: Path | None = None, on_locked: Callable[[Path], None] | None = None
+) -> dict:
+    """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary.
+    on_locked(run_dir): called once the run holds its directory (`_only_writer`), before it writes there."""
     logging.getLogger("absl").setLevel(logging.WARNING)  # Orbax logs every file it writes at INFO
     logging.getLogger().addFilter(_not_mjx_device_notice)
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
@@ -524,6 +527,8 @@ def run_training(cfg: TrainConfig, run_dir: Path | None = None) -> dict:
     # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
     # others wait in their first collective), so those jobs train unguarded.
     with _only_writer(run_dir, jax.process_count() == 1):
+        if on_locked is not None and jax.process_index() == 0:
+            on_locked(run_dir)
         return _train_in(cfg, run_dir)
 
 
