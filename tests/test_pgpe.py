@@ -124,10 +124,22 @@ def test_orbax_round_trip_is_bitwise_and_resumes_exactly(tmp_path):
 
 @pytest.mark.parametrize(
     "field, value",
-    [("pop_size", 7), ("pop_size", 0), ("pop_size", -2), ("center_lr", 0.0), ("stdev_lr", -0.1)],
+    [
+        ("pop_size", 7),
+        ("pop_size", 0),
+        ("pop_size", -2),
+        ("center_lr", 0.0),
+        ("stdev_lr", -0.1),
+        ("adam_beta1", 5.0),
+        ("adam_beta2", 1.0),
+        ("clipup_momentum", -0.1),
+        ("adam_epsilon", 0.0),
+        ("clipup_max_speed", -1.0),
+        ("center_lr_decay_coef", -1.0),
+    ],
 )
 def test_config_rejects_invalid_values(field, value):
-    with pytest.raises(ValueError, match=rf"{field}={value!r}"):
+    with pytest.raises(ValueError, match=rf"pgpe.{field}={value!r}: must be"):
         pgpe.PGPEConfig(**{field: value})
 
 

@@ -15,11 +15,12 @@ import jax
 import numpy as np
 import pytest
 from evoctl_cli import run_python
+from omegaconf import OmegaConf
 
 from evoctl import checkpoint, sharding
 from evoctl.algos.pgpe import PGPEConfig
 from evoctl.algos.ppo import PPOConfig
-from evoctl.config import BudgetConfig, EnvConfig, TrainConfig
+from evoctl.config import BudgetConfig, EnvConfig, TrainConfig, to_dict
 from evoctl.train import Trainer
 
 FOUR_DEVICES = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
@@ -85,6 +86,30 @@ def test_the_cli_rejects_an_indivisible_device_count_before_any_work(tmp_path):
     assert result.returncode != 0
     assert "ppo.num_envs=16 and pgpe.pop_size=4 must be divisible by the device count 3" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_all_devices_by_default_are_checked_against_the_batches_before_any_work(tmp_path):
+    """devices unset (every local device: 3 simulated) and batches they do not split: one line, and no run
+    directory left behind; resuming a saved run of such batches there: one line too."""
+    three = {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=3"}
+    run = tmp_path / "run"
+    args = [sys.executable, "-m", "evoctl", "train", "budget=smoke", "env=reacher1d", f"hydra.run.dir={run}"]
+    result = subprocess.run(
+        args, cwd=tmp_path, env={**os.environ, **three}, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert "ppo.num_envs=16 and pgpe.pop_size=4 must be divisible by the device count 3" in result.stderr
+    assert not run.exists()
+
+    run.mkdir()  # a run killed before its first checkpoint, saved on a one-device machine
+    OmegaConf.save(OmegaConf.create(to_dict(smoke_config())), run / "config.yaml")
+    (run / "versions.json").write_text("{}")
+    resume = [sys.executable, "-m", "evoctl", "train", f"resume={run}"]
+    result = subprocess.run(
+        resume, cwd=tmp_path, env={**os.environ, **three}, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert f"cannot resume {run} here: ppo.num_envs=16 and pgpe.pop_size=8 must be divisible" in result.stderr
 
 
 def test_an_evaluation_trainer_builds_on_a_device_count_that_does_not_divide_the_batches():

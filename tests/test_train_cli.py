@@ -61,6 +61,9 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
         (["anneal.schedule=sideways"], "anneal.schedule='sideways'; valid: linear"),
         (["resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
         (["+budget.x=3"], "unknown config key(s) budget.x; budget has: eval_episodes, hl_steps"),
+        (["foo=1"], "foo=1: no config key 'foo'; the config's keys: env, lowlevel, ppo, pgpe, anneal"),
+        (["+foo.bar=1"], "+foo.bar=1: no config key 'foo.bar'; the config's keys: env, lowlevel"),
+        (["seed=-1"], "seed=-1: must be an integer >= 0"),
     ],
 )
 def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message):

@@ -36,6 +36,7 @@ def _train(argv: list[str]) -> None:
 
     from evoctl.config import register_schemas
 
+    _check_top_level_keys(argv)
     argv = _resume_overrides(argv)
     register_schemas()
 
@@ -48,11 +49,17 @@ def _train(argv: list[str]) -> None:
 
         enable_compilation_cache()
 
-        from evoctl.sharding import make_mesh
+        from evoctl.sharding import make_mesh, make_train_mesh
+        from evoctl.train import AUTO_RESUME
 
         try:
             train_cfg = to_train_config(cfg)
-            make_mesh(train_cfg.devices)  # more devices than this machine has: say so before any work
+            # more devices than this machine has, or batches its devices do not split: say so before any work
+            # (resume=<run_dir> trains the saved config, whose batches train.py checks)
+            if train_cfg.resume in (None, AUTO_RESUME):
+                make_train_mesh(train_cfg)
+            else:
+                make_mesh(train_cfg.devices)
         except ValueError as err:
             _discard_unused_run_dir()
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
@@ -87,6 +94,24 @@ def _save_hydra_files(task_cfg, run_dir: Path) -> None:
         ("overrides.yaml", hydra_cfg.overrides.task),
     ):
         OmegaConf.save(node, out / name)
+
+
+def _check_top_level_keys(argv: list[str]) -> None:
+    """An override of a key the config does not have (`foo=1`, `+foo=1`): one line naming the valid ones.
+    Hydra's own message for `foo=1` suggests `+foo=1`, which cannot work either."""
+    import dataclasses
+
+    from evoctl.config import TrainConfig
+
+    valid = [f.name for f in dataclasses.fields(TrainConfig)]
+    for arg in argv:
+        key = arg.split("=", 1)[0].lstrip("+~")
+        if arg.startswith("-") or "=" not in arg or key.startswith("hydra") or "/" in key or "@" in key:
+            continue
+        if key.split(".", 1)[0] not in valid:
+            raise SystemExit(
+                f"evoctl train: {arg}: no config key {key!r}; the config's keys: {', '.join(valid)}"
+            )
 
 
 def _interrupted(run_dir: Path) -> str:

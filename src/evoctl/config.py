@@ -131,6 +131,8 @@ class TrainConfig:
     def __post_init__(self):
         # The count against this machine's devices is checked when the mesh is built (`sharding.make_mesh`):
         # a saved config must still load on a machine with fewer devices.
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed={self.seed!r}: must be an integer >= 0")
         check_devices(self.devices)
         if self.devices is not None:
             check_divisible(self.devices, batch_sizes(self))
@@ -210,7 +212,8 @@ def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
         kwargs[f.name] = value
     unknown = set(data) - {f.name for f in dataclasses.fields(TrainConfig)}
     if unknown:
-        raise ValueError(f"unknown config keys {sorted(unknown)}")
+        valid = ", ".join(f.name for f in dataclasses.fields(TrainConfig))
+        raise ValueError(f"unknown config keys {sorted(unknown)}; valid: {valid}")
     return TrainConfig(**kwargs)
 
 

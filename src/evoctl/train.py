@@ -549,6 +549,10 @@ def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / checkpoint.SUMMARY_FILE).read_text())
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
+        try:
+            sharding.make_train_mesh(cfg)  # the saved batch sizes on this machine's devices
+        except ValueError as err:
+            raise SystemExit(f"evoctl train: cannot resume {run_dir} here: {err}") from None
         if not start:
             log.info("%s has no checkpoint yet: training it from the start, with its saved config", run_dir)
     else:

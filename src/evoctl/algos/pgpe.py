@@ -65,7 +65,19 @@ class PGPEConfig:
             value = getattr(self, name)
             if value <= 0:
                 raise ValueError(f"pgpe.{name}={value!r}: must be a positive integer")
-        for name in ("center_lr", "stdev_lr", "init_stdev", "stdev_max_change"):
+        for name in ("adam_beta1", "adam_beta2", "clipup_momentum"):  # a moving average's weight
+            value = getattr(self, name)
+            if not 0 <= value < 1:
+                raise ValueError(f"pgpe.{name}={value!r}: must be in [0, 1)")
+        for name in (
+            "center_lr",
+            "stdev_lr",
+            "init_stdev",
+            "stdev_max_change",
+            "adam_epsilon",
+            "clipup_max_speed",
+            "center_lr_decay_coef",  # the rate is center_lr * coef**k: a negative one flips its sign
+        ):
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"pgpe.{name}={value!r}: must be > 0")
