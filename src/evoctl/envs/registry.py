@@ -5,9 +5,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import logging
+import warnings
 from collections.abc import Callable, Iterator
 
 import jax
+import mujoco
 from brax.io import mjcf
 
 from evoctl.envs.brax_tasks import BRAX_TASKS, make_brax_task
@@ -55,8 +58,34 @@ def make_options(name: str, **overrides) -> EnvOptions:
 def make_env(name: str, **overrides) -> EvoEnv:
     """Builds env `name` (see `env_names()`) at 500 Hz with its options overridden by keyword."""
     options = make_options(name, **overrides)
-    with _mjx_models_on_local_device():
+    with _mjx_models_on_local_device(), _mujoco_warnings_logged():
         return REGISTRY[name].make(name, options)
+
+
+log = logging.getLogger(__name__)
+# Brax's half_cheetah.xml sets it; MuJoCo still applies it, and says so at every build of the model.
+KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+@contextlib.contextmanager
+def _mujoco_warnings_logged() -> Iterator[None]:
+    """MuJoCo's warnings while a model is built go to this module's logger instead of stderr and a
+    MUJOCO_LOG.TXT in the working directory; those about Brax's own model files (KNOWN_MUJOCO_WARNINGS)
+    are dropped, from the C library and from mjSpec's Python warnings: nothing a user can act on."""
+
+    def handle(message: str) -> None:
+        if not message.startswith(KNOWN_MUJOCO_WARNINGS):
+            log.warning("MuJoCo: %s", message)
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(handle)
+    try:
+        with warnings.catch_warnings():  # mjSpec.compile raises them as Python warnings
+            for known in KNOWN_MUJOCO_WARNINGS:
+                warnings.filterwarnings("ignore", message=known)
+            yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 @contextlib.contextmanager

@@ -8,8 +8,6 @@ safety_reacher's (`evoctl.envs.safety`).
 
 from __future__ import annotations
 
-import warnings
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -49,9 +47,7 @@ def _cheetah_with_hurdle() -> mujoco.MjModel:
         objtype=mujoco.mjtObj.mjOBJ_SITE,
         objname="obstacle_zone",
     )
-    with warnings.catch_warnings():  # Brax's half_cheetah.xml sets the deprecated settotalmass
-        warnings.filterwarnings("ignore", message="compiler attribute 'settotalmass' is deprecated")
-        return spec.compile()
+    return spec.compile()  # in make_env: MuJoCo's warning about Brax's settotalmass is dropped
 
 
 class SafetyHalfcheetah(Halfcheetah):
