@@ -239,12 +239,12 @@ def test_safety_reacher_penalises_and_counts_forces_above_threshold():
     np.testing.assert_array_equal(metrics["violations"], np.cumsum(above))
 
 
-def test_safety_halfcheetah_has_halfcheetah_dynamics(tmp_path, monkeypatch, capfd, recwarn):
+def test_safety_halfcheetah_has_halfcheetah_dynamics(tmp_path, monkeypatch, capfd, recwarn, caplog):
     monkeypatch.chdir(tmp_path)
     cheetah, safety = make_env("halfcheetah"), make_env("safety_halfcheetah")
     # Brax's half_cheetah.xml sets the deprecated settotalmass: MuJoCo's warning about it (C and Python) is
     # dropped, and no MUJOCO_LOG.TXT is left in the working directory
-    assert "settotalmass" not in capfd.readouterr().err
+    assert "settotalmass" not in "".join(capfd.readouterr()) + caplog.text  # MuJoCo's C prints to stdout
     assert not [w for w in recwarn if "settotalmass" in str(w.message)], [str(w.message) for w in recwarn]
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     np.testing.assert_allclose(safety.joints.reflected_inertia, cheetah.joints.reflected_inertia, rtol=1e-9)

@@ -257,4 +257,4 @@ def test_unfinished_runs_are_counted_and_marked_in_the_table(episodes):
     hopper = next(line for line in lines if line.startswith("| hopper |"))
     assert scores.UNFINISHED_MARK not in hopper
     notes = [line for line in lines if line.startswith(scores.UNFINISHED_MARK.strip())]
-    assert len(notes) == 1 and notes[0].endswith("(unfinished): ant/mlp 1 of 3 seeds.")
+    assert len(notes) == 1 and notes[0].endswith("(unfinished): ant/mlp 1 run.")

@@ -104,12 +104,14 @@ def test_all_devices_by_default_are_checked_against_the_batches_before_any_work(
     run.mkdir()  # a run killed before its first checkpoint, saved on a one-device machine
     OmegaConf.save(OmegaConf.create(to_dict(smoke_config())), run / "config.yaml")
     (run / "versions.json").write_text("{}")
-    resume = [sys.executable, "-m", "evoctl", "train", f"resume={run}"]
-    result = subprocess.run(
-        resume, cwd=tmp_path, env={**os.environ, **three}, capture_output=True, text=True, timeout=120
-    )
-    assert result.returncode == 1 and "Traceback" not in result.stderr
-    assert f"cannot resume {run} here: ppo.num_envs=16 and pgpe.pop_size=8 must be divisible" in result.stderr
+    for devices in ([], ["devices=3"]):  # all devices, or named: the saved batches are checked, not defaults
+        resume = [sys.executable, "-m", "evoctl", "train", f"resume={run}", *devices]
+        result = subprocess.run(
+            resume, cwd=tmp_path, env={**os.environ, **three}, capture_output=True, text=True, timeout=120
+        )
+        assert result.returncode == 1 and "Traceback" not in result.stderr
+        assert f"cannot resume {run} here: ppo.num_envs=16 and pgpe.pop_size=8 must be" in result.stderr
+    assert (run / "versions.json").read_text() == "{}" and not (run / ".hydra").exists()  # nothing rewritten
 
 
 def test_an_evaluation_trainer_builds_on_a_device_count_that_does_not_divide_the_batches():

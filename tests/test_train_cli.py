@@ -196,6 +196,12 @@ def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_ru
         cwd=tmp_path,
     )
     assert other.returncode != 0 and "ppo.learning_rate=0.001 (saved: 0.0003)" in other.stderr + other.stdout
+    fresh = evoctl(
+        "train", *SMOKE, "lowlevel=pd", "seed=7", f"hydra.run.dir='{sweep / runs[0]}'", cwd=tmp_path
+    )
+    assert fresh.returncode != 0 and "already holds a run's checkpoints" in fresh.stderr
+    # neither refused job rewrote the run's record of its own overrides
+    assert "seed=0" in OmegaConf.load(sweep / runs[0] / ".hydra" / "overrides.yaml")
 
 
 @pytest.mark.slow

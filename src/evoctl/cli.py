@@ -50,13 +50,12 @@ def _train(argv: list[str]) -> None:
         enable_compilation_cache()
 
         from evoctl.sharding import make_mesh, make_train_mesh
-        from evoctl.train import AUTO_RESUME
 
         try:
             train_cfg = to_train_config(cfg)
-            # more devices than this machine has, or batches its devices do not split: say so before any work
-            # (resume=<run_dir> trains the saved config, whose batches train.py checks)
-            if train_cfg.resume in (None, AUTO_RESUME):
+            # more devices than this machine has, or batches its devices do not split: say so before any work.
+            # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices)
+            if train_cfg.resume is None:
                 make_train_mesh(train_cfg)
             else:
                 make_mesh(train_cfg.devices)
@@ -103,6 +102,8 @@ def _check_top_level_keys(argv: list[str]) -> None:
 
     from evoctl.config import TrainConfig
 
+    if any(arg in ("-sc", "--shell-completion") for arg in argv):  # its words are not overrides
+        return
     valid = [f.name for f in dataclasses.fields(TrainConfig)]
     for arg in argv:
         key = arg.split("=", 1)[0].lstrip("+~")

@@ -24,6 +24,7 @@ from evoctl.envs import SUBSTEPS, make_options
 from evoctl.sharding import batch_sizes, check_devices, check_divisible
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
+AUTO_RESUME = "auto"  # resume=auto: continue the job's own directory's run, if it holds one
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +135,8 @@ class TrainConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: must be an integer >= 0")
         check_devices(self.devices)
-        if self.devices is not None:
+        # resume=<run_dir> trains the saved config: train.py checks its batches, not these
+        if self.devices is not None and self.resume in (None, AUTO_RESUME):
             check_divisible(self.devices, batch_sizes(self))
 
     def ppo_updates_per_section(self, substeps: int = SUBSTEPS) -> int:

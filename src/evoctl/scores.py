@@ -253,10 +253,10 @@ def add_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episo
 
 
 def _unfinished_counts(summary: pd.DataFrame) -> str:
-    """`ant/mlp 1 of 3 seeds, ...` for the rows of summary with unfinished runs."""
+    """`ant/mlp 1 run, ...` for the rows of summary with unfinished runs."""
     rows = summary[summary["n_unfinished"] > 0]
     return ", ".join(
-        f"{r.env}/{r.method} {r.n_unfinished} of {r.n_seeds} seed{'s' if r.n_seeds != 1 else ''}"
+        f"{r.env}/{r.method} {r.n_unfinished} run{'s' if r.n_unfinished != 1 else ''}"
         for r in rows.itertuples()
     )
 

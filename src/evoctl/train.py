@@ -39,6 +39,7 @@ from evoctl import checkpoint, sharding
 from evoctl.algos import pgpe
 from evoctl.algos.ppo import PPO, PPOState
 from evoctl.config import (
+    AUTO_RESUME,
     TrainConfig,
     flat_keys,
     keys_added_since,
@@ -313,7 +314,6 @@ def _run_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
-AUTO_RESUME = "auto"
 # The final evaluation's episodes: a stream of PRNGKey(seed) apart from training's split into 3 (a large
 # fold_in tag; with partitionable threefry fold_in(key, i) == split(key, n)[i]).
 FINAL_EVAL_STREAM = 0x46494E
@@ -527,12 +527,10 @@ def run_training(
     # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
     # others wait in their first collective), so those jobs train unguarded.
     with _only_writer(run_dir, jax.process_count() == 1):
-        if on_locked is not None and jax.process_index() == 0:
-            on_locked(run_dir)
-        return _train_in(cfg, run_dir)
+        return _train_in(cfg, run_dir, on_locked)
 
 
-def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
+def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None] | None = None) -> dict:
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
@@ -549,23 +547,26 @@ def _train_in(cfg: TrainConfig, run_dir: Path) -> dict:
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / checkpoint.SUMMARY_FILE).read_text())
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
-        try:
-            sharding.make_train_mesh(cfg)  # the saved batch sizes on this machine's devices
-        except ValueError as err:
-            raise SystemExit(f"evoctl train: cannot resume {run_dir} here: {err}") from None
         if not start:
             log.info("%s has no checkpoint yet: training it from the start, with its saved config", run_dir)
-    else:
-        if latest is not None:
-            raise SystemExit(
-                f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
-                f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir (in a sweep: "
-                "hydra.sweep.dir or hydra.sweep.subdir)"
-            )
-        if primary:
-            OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
+    elif latest is not None:
+        raise SystemExit(
+            f"evoctl train: {run_dir} already holds a run's checkpoints; continue it with "
+            f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir (in a sweep: "
+            "hydra.sweep.dir or hydra.sweep.subdir)"
+        )
+    try:
+        sharding.make_train_mesh(cfg)  # its batch sizes on this machine's devices, before it writes a file
+    except ValueError as err:
+        raise SystemExit(
+            f"evoctl train: {f'cannot resume {run_dir} here' if resuming else 'invalid config'}: {err}"
+        ) from None
     if primary:
+        if not resuming:
+            OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
         record_environment(run_dir)
+        if on_locked is not None:  # every refusal is behind: the run is this job's
+            on_locked(run_dir)
 
     trainer = Trainer(cfg)
     sections = cfg.budget.sections
