@@ -13,7 +13,7 @@ import pytest
 from evoctl_cli import run_evoctl
 
 from evoctl import checkpoint, scores
-from evoctl.config import AnnealConfig, EnvConfig, LowLevelConfig, TrainConfig
+from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
@@ -118,8 +118,14 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     assert "| Environment | pd | torque | mlp |" in table
     assert any(line.startswith("| reacher1d | ") and " ± " in line for line in table)
     assert not any(scores.UNFINISHED_MARK in line for line in table)
-    png = (out / "scores.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    curves = pd.read_csv(out / "curves.csv")  # the training curves of the scored runs
+    assert tuple(curves.columns) == scores.CURVE_COLUMNS
+    assert set(curves["method"]) == {"pd", "torque", "mlp"} and (curves["n_runs"] == 1).all()
+    for _, curve in curves.groupby("method"):
+        assert curve["sim_steps"].is_monotonic_increasing and curve["mean_return"].notna().all()
+    for name in ("scores.png", "curves.png"):
+        png = (out / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000, name
 
 
 @pytest.mark.slow
@@ -152,7 +158,7 @@ def test_best_baseline_scores_100_random_scores_0_and_cis_contain_means(evaluate
 @pytest.mark.slow
 def test_the_same_seed_gives_the_same_csvs(evaluated):
     root, _ = evaluated
-    for name in ("episodes.csv", "summary.csv", "random_reference.csv", "table.md"):
+    for name in ("episodes.csv", "summary.csv", "random_reference.csv", "table.md", "curves.csv"):
         assert (root / "out_a" / name).read_bytes() == (root / "out_b" / name).read_bytes(), name
 
 
@@ -311,6 +317,30 @@ def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
     assert method_name(cfg("mlp", schedule="fixed", value=0.25)) == "mlp[fixed=0.25]"
     assert method_name(cfg("mlp", schedule="step", steps=3)) == "mlp[step=3]"
     assert method_name(cfg("pd", schedule="none")) == "pd"  # baselines run at alpha = 1 anyway
+
+
+def test_variant_labels_name_the_fewest_keys_that_tell_the_configs_apart():
+    base = TrainConfig(lowlevel=LowLevelConfig("torque"))
+    small = BudgetConfig(name="small", hl_steps=300_000, sections=8, ppo_chunks=2, eval_episodes=64)
+    smoke = BudgetConfig(name="smoke", hl_steps=1024, sections=2, ppo_chunks=1, eval_episodes=4)
+    budgets = method_labels(
+        [
+            (Path("a"), dataclasses.replace(base, budget=small)),
+            (Path("b"), dataclasses.replace(base, budget=smoke)),
+        ]
+    )
+    assert budgets == {Path("a"): "torque{budget.name=small}", Path("b"): "torque{budget.name=smoke}"}
+    lr = lambda value, sections: dataclasses.replace(
+        base,
+        ppo=dataclasses.replace(base.ppo, learning_rate=value),
+        budget=dataclasses.replace(base.budget, sections=sections),
+    )
+    grid = method_labels([(Path("a"), lr(1e-3, 8)), (Path("b"), lr(1e-3, 4)), (Path("c"), lr(3e-4, 8))])
+    assert grid == {  # neither key alone tells the three apart
+        Path("a"): "torque{budget.sections=8,ppo.learning_rate=0.001}",
+        Path("b"): "torque{budget.sections=4,ppo.learning_rate=0.001}",
+        Path("c"): "torque{budget.sections=8,ppo.learning_rate=0.0003}",
+    }
 
 
 def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():

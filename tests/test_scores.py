@@ -258,3 +258,26 @@ def test_unfinished_runs_are_counted_and_marked_in_the_table(episodes):
     assert scores.UNFINISHED_MARK not in hopper
     notes = [line for line in lines if line.startswith(scores.UNFINISHED_MARK.strip())]
     assert len(notes) == 1 and notes[0].endswith("(unfinished): ant/mlp 1 run.")
+
+
+def test_learning_curves_pool_runs_on_the_union_of_their_steps_without_extrapolating():
+    def metrics(steps, returns):
+        rows = [("ppo", s, r) for s, r in zip(steps, returns, strict=True)] + [("pgpe", 99, -1e9)]
+        return pd.DataFrame(rows, columns=["phase", "sim_steps", "train/return"])
+
+    runs = [
+        ("ant", "pd", metrics([10, 20, 30, 40], [1.0, math.nan, 3.0, 4.0])),  # no episode ended at 20
+        ("ant", "pd", metrics([10, 25, 30], [3.0, 4.0, 5.0])),
+        ("ant", "mlp", metrics([10, 20], [0.0, 1.0])),
+    ]
+    curves = scores.compute_learning_curves(runs)
+    assert tuple(curves.columns) == scores.CURVE_COLUMNS
+    pd_curve = curves[curves["method"] == "pd"].set_index("sim_steps")
+    assert list(pd_curve.index) == [10, 25, 30, 40]  # every step a run logged a return at; not 20
+    assert list(pd_curve["n_runs"]) == [2, 2, 2, 1]  # the second run ends at 30: not extrapolated to 40
+    np.testing.assert_allclose(pd_curve["mean_return"], [2.0, (2.5 + 4.0) / 2, 4.0, 4.0])
+    low, high = pd_curve.loc[10, ["return_ci_low", "return_ci_high"]]
+    assert low == pytest.approx(2.0 - scores.Z_95 * math.sqrt(2.0) / math.sqrt(2))
+    assert high == pytest.approx(4 - low)
+    assert math.isnan(pd_curve.loc[40, "return_ci_low"])  # one run: no spread
+    assert curves[curves["method"] == "mlp"]["mean_return"].tolist() == [0.0, 1.0]

@@ -34,7 +34,7 @@ from evoctl.checkpoint import brief_error
 from evoctl.config import EnvConfig, TrainConfig, flat_keys, to_dict, to_train_config, upgrade_saved_config
 from evoctl.envs import EvoEnv, make_env
 from evoctl.envs.bilevel import freeze_after_end
-from evoctl.plots import plot_scores
+from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, restore_train_state
 
 log = logging.getLogger("evoctl.eval")
@@ -52,7 +52,7 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
              earlier summary.csv, to compare across sweeps
   overwrite  true to replace existing outputs in out
 """
-OUTPUT_FILES = ("episodes.csv", "summary.csv", "table.md", "scores.png")
+OUTPUT_FILES = ("episodes.csv", "summary.csv", "table.md", "scores.png", "curves.csv", "curves.png")
 RANDOM_CACHE_FILE = "random_reference.csv"
 LOG_FILE = "eval.log"
 MAX_SEARCH_DEPTH = 8  # how deep below a runs= path to look for run directories
@@ -496,20 +496,36 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
 
 def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
     """Each run's method in the outputs: `method_name`, and where runs of that method (on any env) differ in
-    what they train (`_training_keys`), the keys that differ: `mlp{pgpe.generations=2}`. So an ablation
-    sweep's variants are scored apart, never pooled as seeds of one method, and a method is one column of
-    the table across its envs."""
+    what they train (`_training_keys`), the fewest of the keys that differ which tell them apart
+    (`_telling_keys`): `mlp{pgpe.generations=2}`, `pd{budget.name=smoke}`. So an ablation sweep's variants
+    are scored apart, never pooled as seeds of one method, and a method is one column of the table across
+    its envs."""
     groups: dict[str, list[tuple[Path, dict]]] = {}
     for run_dir, cfg in runs:
         groups.setdefault(method_name(cfg), []).append((run_dir, _training_keys(cfg)))
     labels = {}
     for method, members in groups.items():
         keys = sorted({k for _, flat in members for k in flat})
-        differ = [k for k in keys if len({repr(flat.get(k)) for _, flat in members}) > 1]
+        differ = _telling_keys(keys, [flat for _, flat in members])
         for run_dir, flat in members:
             detail = ",".join(f"{k}={flat.get(k)}" for k in differ)
             labels[run_dir] = f"{method}{{{detail}}}" if differ else method
     return labels
+
+
+def _telling_keys(keys: list[str], flats: list[dict]) -> list[str]:
+    """The keys, of `keys`, that label the configs `flats` apart: chosen greedily, each time the one that
+    tells the most of them apart (on a tie a preset's name, `budget.name`, before the values it sets, then
+    the first by name), until every two different configs differ in one. Runs of two budgets then read
+    `{budget.name=small}`, not every number the budgets set."""
+    value = lambda flat, key: repr(flat.get(key))
+    distinct = {tuple(value(flat, k) for k in keys): flat for flat in flats}.values()
+    chosen: list[str] = []
+    told = lambda ks: len({tuple(value(flat, k) for k in ks) for flat in distinct})
+    while told(chosen) < len(distinct):
+        rest = [k for k in keys if k not in chosen]
+        chosen.append(max(rest, key=lambda k: (told([*chosen, k]), k.endswith(".name"), -rest.index(k))))
+    return sorted(chosen)
 
 
 def _drop_repeated_runs(
@@ -544,6 +560,26 @@ def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
     (args.out / "table.md").write_text(scores.format_table(summary, title))
     plot_scores(summary, args.out / "scores.png")
+    curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
+    curves.to_csv(args.out / "curves.csv", index=False)
+    if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either
+        (args.out / "curves.png").unlink(missing_ok=True)
+    else:
+        plot_training_curves(curves, args.out / "curves.png")
+
+
+def _training_metrics(episodes: pd.DataFrame):
+    """(env, method, metrics.csv rows up to the scored checkpoint) of every scored run that has them."""
+    runs = episodes.drop_duplicates("run_dir")
+    for env, method, run_dir, step in runs[["env", "method", "run_dir", "checkpoint_step"]].itertuples(
+        index=False
+    ):
+        path = Path(run_dir) / "metrics.csv"
+        try:
+            metrics = pd.read_csv(path)
+            yield env, method, metrics[metrics["section"] < step]  # checkpoint N: after sections 0..N-1
+        except (OSError, ValueError, KeyError) as err:
+            log.warning("%s: no training curve (%s)", path, brief_error(err))
 
 
 def main(argv: Sequence[str]) -> None:

@@ -42,6 +42,44 @@ def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
     fig.savefig(out_png, dpi=100)
 
 
+def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
+    """curves.png: one panel per env, the PPO training return of each method against simulator steps, the
+    mean over its runs with the 95% CI as a band (`scores.compute_learning_curves`)."""
+    envs = sorted(curves["env"].unique())
+    methods = scores.method_order(curves["method"])
+    cols = min(len(envs), 3)
+    rows = -(-len(envs) // cols)
+    fig, _ = _figure((4.5 * cols, 3.4 * rows))
+    fig.clear()
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    colors = {m: f"C{i % 10}" for i, m in enumerate(methods)}
+    for ax, env in zip(axes, envs, strict=False):
+        for method in methods:
+            curve = curves[(curves["env"] == env) & (curves["method"] == method)]
+            if curve.empty:
+                continue
+            n = int(curve["n_runs"].max())
+            label = f"{method} ({n} run{'s' if n != 1 else ''})"
+            ax.plot(curve["sim_steps"], curve["mean_return"], color=colors[method], label=label)
+            ax.fill_between(
+                curve["sim_steps"],
+                curve["return_ci_low"],
+                curve["return_ci_high"],
+                color=colors[method],
+                alpha=0.2,
+                linewidth=0,
+            )
+        ax.set_title(env)
+        ax.set_xlabel("simulator steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="x-small")
+    for ax in axes[len(envs) :]:
+        ax.set_visible(False)
+    axes[0].set_ylabel("PPO training return (95% CI)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+
+
 def plot_scores(summary: pd.DataFrame, path: Path) -> None:
     """scores.png: grouped bars of the normalized score per env and method with their 95% CIs."""
     methods = scores.method_order(summary["method"])

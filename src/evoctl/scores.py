@@ -48,6 +48,8 @@ SUMMARY_COLUMNS = (
     "best_baseline_return",
     "best_baseline_method",
 )
+# curves.csv: the training curves of the scored runs, per env and method (compute_learning_curves)
+CURVE_COLUMNS = ("env", "method", "sim_steps", "n_runs", "mean_return", "return_ci_low", "return_ci_high")
 # One row per env; the columns summary.csv also has, so an earlier summary.csv is a valid `reference=`.
 REFERENCE_COLUMNS = ("env", "random_return", "best_baseline_return")
 RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "reference", "mean_return")
@@ -117,6 +119,41 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows, columns=list(METHOD_RETURN_COLUMNS))
+
+
+def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.DataFrame:
+    """curves.csv (CURVE_COLUMNS) from (env, method, metrics.csv frame) per run: the PPO training return
+    (`train/return`, the episodes of sampled actions that ended in an update) against simulator steps (PPO's
+    and PGPE's), its mean and 95% CI over the runs of each env and method at every simulator-step count any
+    of them logged. Each run is interpolated linearly between its own points, never beyond them; updates in
+    which no episode ended have no return and are skipped."""
+    groups: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
+    for env, method, metrics in runs:
+        ppo = metrics[metrics["phase"] == "ppo"]
+        steps, returns = (ppo[c].to_numpy(np.float64) for c in ("sim_steps", "train/return"))
+        keep = np.isfinite(returns)
+        if keep.any():
+            groups.setdefault((env, method), []).append((steps[keep], returns[keep]))
+    rows = []
+    for (env, method), curves in sorted(groups.items()):
+        grid = np.unique(np.concatenate([steps for steps, _ in curves]))
+        values = np.stack(
+            [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
+        )
+        for at, column in zip(grid, values.T, strict=True):
+            mean, low, high = compute_ci(column)
+            rows.append(
+                {
+                    "env": env,
+                    "method": method,
+                    "sim_steps": int(at),
+                    "n_runs": int(np.isfinite(column).sum()),
+                    "mean_return": mean,
+                    "return_ci_low": low,
+                    "return_ci_high": high,
+                }
+            )
+    return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
 
 
 def compute_best_baselines(method_returns: pd.DataFrame) -> pd.DataFrame:
