@@ -30,7 +30,15 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
         assert f"{name}: rc 0" in proc.stdout, proc.stdout
     assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())
-    assert returned == ["episodes.csv", "results.tgz", "scores.png", "summary.csv", "table.md"]
+    assert returned == [
+        "curves.csv",
+        "curves.png",
+        "episodes.csv",
+        "results.tgz",
+        "scores.png",
+        "summary.csv",
+        "table.md",
+    ]
     assert "| reacher1d |" in (out / "table.md").read_text()
     assert (out / "summary.csv").read_text().count("reacher1d,") == 2
     with tarfile.open(out / "results.tgz") as tgz:
