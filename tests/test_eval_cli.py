@@ -405,3 +405,29 @@ def test_evaluation_keys_are_apart_from_the_training_seeds_keys():
     key = episode_keys(0, 1)[0]
     reset_keys = {tuple(np.asarray(k)) for k in jax.random.split(key, 3)}
     assert tuple(np.asarray(jax.random.fold_in(key, RANDOM_TORQUE_STREAM))) not in reset_keys
+
+
+def test_a_damaged_metrics_csv_costs_only_its_own_curve(tmp_path, caplog):
+    from evoctl.evaluate import _training_metrics
+
+    good, torn, headless = (tmp_path / name for name in ("good", "torn", "headless"))
+    header = "phase,section,iteration,sim_steps,train/return\n"
+    for run, text in (
+        (good, header + "ppo,0,0,100,1.0\nppo,1,0,200,2.0\nppo,2,0,300,3.0\n"),
+        (torn, header + "ppo,0,0,100,1.0\nppo,x\x00\x00,0,2\x00\n"),  # killed mid-write
+        (headless, "garbage\n1\n"),
+    ):
+        run.mkdir()
+        (run / "metrics.csv").write_text(text)
+    episodes = pd.DataFrame(
+        {"env": "ant", "method": "pd", "run_dir": [str(p) for p in (good, torn, headless, tmp_path / "gone")]}
+    ).assign(checkpoint_step=2)
+    with caplog.at_level("WARNING"):
+        got = list(_training_metrics(episodes))
+    assert [len(m) for _, _, m in got] == [
+        2,
+        1,
+    ]  # good: sections 0 and 1 of checkpoint 2; torn: its whole row
+    assert "headless/metrics.csv: no training curve (ValueError: no column phase, section" in caplog.text
+    assert "gone/metrics.csv: no training curve" in caplog.text
+    assert scores.compute_learning_curves(got)["n_runs"].tolist() == [2, 1]

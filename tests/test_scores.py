@@ -281,3 +281,10 @@ def test_learning_curves_pool_runs_on_the_union_of_their_steps_without_extrapola
     assert high == pytest.approx(4 - low)
     assert math.isnan(pd_curve.loc[40, "return_ci_low"])  # one run: no spread
     assert curves[curves["method"] == "mlp"]["mean_return"].tolist() == [0.0, 1.0]
+
+
+def test_learning_curves_sort_a_runs_steps_and_average_a_step_logged_twice():
+    rows = [("ppo", 30, 3.0), ("ppo", 10, 1.0), ("ppo", 20, 2.0), ("ppo", 20, 4.0)]
+    metrics = pd.DataFrame(rows, columns=["phase", "sim_steps", "train/return"])
+    curve = scores.compute_learning_curves([("ant", "pd", metrics)]).set_index("sim_steps")
+    assert list(curve.index) == [10, 20, 30] and curve["mean_return"].tolist() == [1.0, 3.0, 3.0]

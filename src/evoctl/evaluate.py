@@ -496,7 +496,7 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
 
 def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
     """Each run's method in the outputs: `method_name`, and where runs of that method (on any env) differ in
-    what they train (`_training_keys`), the fewest of the keys that differ which tell them apart
+    what they train (`_training_keys`), a few of the keys that differ, enough to tell them apart
     (`_telling_keys`): `mlp{pgpe.generations=2}`, `pd{budget.name=smoke}`. So an ablation sweep's variants
     are scored apart, never pooled as seeds of one method, and a method is one column of the table across
     its envs."""
@@ -553,7 +553,8 @@ def _drop_repeated_runs(
     return kept
 
 
-def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs) -> None:
+def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs) -> list[str]:
+    """Writes OUTPUT_FILES into args.out; returns those written (curves.png needs a run's metrics.csv)."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
@@ -564,8 +565,12 @@ def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs)
     curves.to_csv(args.out / "curves.csv", index=False)
     if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either
         (args.out / "curves.png").unlink(missing_ok=True)
-    else:
-        plot_training_curves(curves, args.out / "curves.png")
+        return [name for name in OUTPUT_FILES if name != "curves.png"]
+    plot_training_curves(curves, args.out / "curves.png")
+    return list(OUTPUT_FILES)
+
+
+CURVE_METRICS = ("section", "sim_steps", "train/return")  # metrics.csv's numeric columns a curve reads
 
 
 def _training_metrics(episodes: pd.DataFrame):
@@ -577,9 +582,15 @@ def _training_metrics(episodes: pd.DataFrame):
         path = Path(run_dir) / "metrics.csv"
         try:
             metrics = pd.read_csv(path)
-            yield env, method, metrics[metrics["section"] < step]  # checkpoint N: after sections 0..N-1
-        except (OSError, ValueError, KeyError) as err:
+            missing = [c for c in ("phase", *CURVE_METRICS) if c not in metrics.columns]
+            if missing:
+                raise ValueError(f"no column {', '.join(missing)}")
+        except (OSError, ValueError) as err:  # pandas' ParserError and EmptyDataError are ValueErrors
             log.warning("%s: no training curve (%s)", path, brief_error(err))
+            continue
+        # a damaged row (a torn last line) reads as NaN and drops out, instead of failing every curve
+        metrics = metrics.assign(**{c: pd.to_numeric(metrics[c], errors="coerce") for c in CURVE_METRICS})
+        yield env, method, metrics[metrics["section"] < step]  # checkpoint N: after sections 0..N-1
 
 
 def main(argv: Sequence[str]) -> None:
@@ -622,7 +633,7 @@ def main(argv: Sequence[str]) -> None:
         for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
             log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
         summary = scores.compute_summary(method_returns, references)
-        write_outputs(episodes, summary, args)
+        written = write_outputs(episodes, summary, args)
         for line in problems + skipped:
             log.warning("not evaluated: %s", line)
         log.info(
@@ -630,7 +641,7 @@ def main(argv: Sequence[str]) -> None:
             len(run_dirs) - len(skipped),
             len(run_dirs),
             f", {len(skipped)} skipped" if skipped else "",
-            ", ".join(OUTPUT_FILES),
+            ", ".join(written),
             args.out,
         )
     print((args.out / "table.md").read_text())

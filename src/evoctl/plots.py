@@ -60,7 +60,10 @@ def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
                 continue
             n = int(curve["n_runs"].max())
             label = f"{method} ({n} run{'s' if n != 1 else ''})"
-            ax.plot(curve["sim_steps"], curve["mean_return"], color=colors[method], label=label)
+            marker = "o" if len(curve) == 1 else None  # a line of one point draws nothing
+            ax.plot(
+                curve["sim_steps"], curve["mean_return"], color=colors[method], marker=marker, label=label
+            )
             ax.fill_between(
                 curve["sim_steps"],
                 curve["return_ci_low"],

@@ -131,9 +131,10 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
     for env, method, metrics in runs:
         ppo = metrics[metrics["phase"] == "ppo"]
         steps, returns = (ppo[c].to_numpy(np.float64) for c in ("sim_steps", "train/return"))
-        keep = np.isfinite(returns)
-        if keep.any():
-            groups.setdefault((env, method), []).append((steps[keep], returns[keep]))
+        keep = np.isfinite(returns) & np.isfinite(steps)
+        if keep.any():  # by step, a step logged twice averaged: np.interp needs increasing points
+            curve = pd.Series(returns[keep]).groupby(steps[keep]).mean()
+            groups.setdefault((env, method), []).append((curve.index.to_numpy(), curve.to_numpy()))
     rows = []
     for (env, method), curves in sorted(groups.items()):
         grid = np.unique(np.concatenate([steps for steps, _ in curves]))
