@@ -98,13 +98,11 @@ def _save_hydra_files(task_cfg, run_dir: Path) -> None:
 def _check_top_level_keys(argv: list[str]) -> None:
     """An override of a key the config does not have (`foo=1`, `+foo=1`): one line naming the valid ones.
     Hydra's own message for `foo=1` suggests `+foo=1`, which cannot work either."""
-    import dataclasses
-
-    from evoctl.config import TrainConfig
+    from evoctl.config import top_level_keys
 
     if any(arg in ("-sc", "--shell-completion") for arg in argv):  # its words are not overrides
         return
-    valid = [f.name for f in dataclasses.fields(TrainConfig)]
+    valid = top_level_keys()
     for arg in argv:
         key = arg.split("=", 1)[0].lstrip("+~")
         if arg.startswith("-") or "=" not in arg or key.startswith("hydra") or "/" in key or "@" in key:
@@ -134,7 +132,7 @@ def _discard_unused_run_dir() -> None:
     from hydra.core.hydra_config import HydraConfig
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= {".hydra", "train.log"}:
+    if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= {HYDRA_FILES_DIR, "train.log"}:
         return
     files = [p for p in run_dir.rglob("*") if p.is_file()]
     if all(p.stat().st_mtime >= _STARTED for p in files):  # all of it this process's

@@ -190,6 +190,11 @@ def register_schemas() -> None:
     ConfigStore.instance().store(name="train_schema", node=TrainSchema)
 
 
+def top_level_keys() -> list[str]:
+    """The config's top-level keys (TrainConfig's fields: the groups, then seed, resume, devices)."""
+    return [f.name for f in dataclasses.fields(TrainConfig)]
+
+
 def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
     """DictConfig (or a plain dict, e.g. a checkpoint's) -> validated frozen TrainConfig."""
     data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
@@ -212,10 +217,9 @@ def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
                 )
             value = cls(**value)
         kwargs[f.name] = value
-    unknown = set(data) - {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = set(data) - set(top_level_keys())
     if unknown:
-        valid = ", ".join(f.name for f in dataclasses.fields(TrainConfig))
-        raise ValueError(f"unknown config keys {sorted(unknown)}; valid: {valid}")
+        raise ValueError(f"unknown config keys {sorted(unknown)}; valid: {', '.join(top_level_keys())}")
     return TrainConfig(**kwargs)
 
 

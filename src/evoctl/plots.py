@@ -14,13 +14,14 @@ import pandas as pd
 from evoctl import scores
 
 
-def _figure(figsize: tuple[float, float]):
+def _figure(figsize: tuple[float, float], grid: tuple[int, int] | None = None):
+    """(figure, its one Axes), or with `grid` (rows, cols) its Axes as a flat array."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
-    return fig, fig.subplots()
+    return fig, fig.subplots(*grid, squeeze=False).ravel() if grid else fig.subplots()
 
 
 def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
@@ -49,9 +50,7 @@ def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
     methods = scores.method_order(curves["method"])
     cols = min(len(envs), 3)
     rows = -(-len(envs) // cols)
-    fig, _ = _figure((4.5 * cols, 3.4 * rows))
-    fig.clear()
-    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    fig, axes = _figure((4.5 * cols, 3.4 * rows), (rows, cols))
     colors = {m: f"C{i % 10}" for i, m in enumerate(methods)}
     for ax, env in zip(axes, envs, strict=False):
         for method in methods:
