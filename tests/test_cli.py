@@ -35,3 +35,17 @@ def test_train_prints_the_composed_config():
         and "pop_size: 512" in result.stdout
         and "hl_steps: 1000000" in result.stdout
     )
+
+
+def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):
+    """evoctl's own check of `budget=...` knows conf/ only; with the search path extended (a user's own
+    presets), Hydra decides."""
+    (tmp_path / "budget").mkdir()
+    preset = "defaults:\n  - smoke\n  - _self_\nname: tiny\nsections: 3\n"
+    (tmp_path / "budget" / "tiny.yaml").write_text(preset)
+    result = evoctl("train", "budget=tiny", f"hydra.searchpath=[file://{tmp_path}]", "--cfg", "job")
+    assert result.returncode == 0, result.stderr
+    assert "name: tiny" in result.stdout and "sections: 3" in result.stdout
+    refused = evoctl("train", "budget=tiny", "--cfg", "job")
+    assert refused.returncode != 0
+    assert "no budget 'tiny'; the budget options: paper, small, smoke" in refused.stderr

@@ -100,6 +100,12 @@ def test_all_devices_by_default_are_checked_against_the_batches_before_any_work(
     assert result.returncode == 1 and "Traceback" not in result.stderr
     assert "ppo.num_envs=16 and pgpe.pop_size=4 must be divisible by the device count 3" in result.stderr
     assert not run.exists()
+    fresh_auto = subprocess.run(  # resume=auto where no run is yet: a fresh run, refused the same way
+        [*args, "resume=auto"], cwd=tmp_path, env={**os.environ, **three}, capture_output=True, text=True
+    )
+    assert fresh_auto.returncode == 1 and "Traceback" not in fresh_auto.stderr
+    assert "invalid config: ppo.num_envs=16 and pgpe.pop_size=4 must be divisible" in fresh_auto.stderr
+    assert not run.exists()  # neither train.log nor .evoctl.lock left there
 
     run.mkdir()  # a run killed before its first checkpoint, saved on a one-device machine
     OmegaConf.save(OmegaConf.create(to_dict(smoke_config())), run / "config.yaml")

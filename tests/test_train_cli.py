@@ -50,7 +50,9 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        (["lowlevel=fancy"], "Could not find 'lowlevel/fancy'"),
+        (["lowlevel=fancy"], "lowlevel=fancy: no lowlevel 'fancy'; the lowlevel options: mlp, mlp_error"),
+        (["env=antt"], "env=antt: no env 'antt' (did you mean ant?); the env options: ant, halfcheetah"),
+        (["-m", "budget=smoke,tiny"], "no budget 'tiny'; the budget options: paper, small, smoke"),
         (["ppo.num_envs=abc"], "ppo.num_envs"),
         (
             ["ppo.num_minibatches=3"],

@@ -6,7 +6,9 @@ place that sees a DictConfig: it turns it into the frozen `TrainConfig` before a
 
 from __future__ import annotations
 
+import difflib
 import os
+import re
 import shlex
 import shutil
 import sys
@@ -37,6 +39,7 @@ def _train(argv: list[str]) -> None:
     from evoctl.config import register_schemas
 
     _check_top_level_keys(argv)
+    _check_group_choices(argv)
     argv = _resume_overrides(argv)
     register_schemas()
 
@@ -44,7 +47,8 @@ def _train(argv: list[str]) -> None:
     def train_app(cfg):
         from hydra.core.hydra_config import HydraConfig
 
-        from evoctl.config import to_train_config
+        from evoctl.checkpoint import CONFIG_FILE
+        from evoctl.config import AUTO_RESUME, to_train_config
         from evoctl.train import run_training
 
         enable_compilation_cache()
@@ -54,8 +58,12 @@ def _train(argv: list[str]) -> None:
         try:
             train_cfg = to_train_config(cfg)
             # more devices than this machine has, or batches its devices do not split: say so before any work.
-            # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices)
-            if train_cfg.resume is None:
+            # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices);
+            # resume=auto in a directory without a run is a fresh run
+            if train_cfg.resume is None or (
+                train_cfg.resume == AUTO_RESUME
+                and not (Path(HydraConfig.get().runtime.output_dir) / CONFIG_FILE).is_file()
+            ):
                 make_train_mesh(train_cfg)
             else:
                 make_mesh(train_cfg.devices)
@@ -111,6 +119,43 @@ def _check_top_level_keys(argv: list[str]) -> None:
             raise SystemExit(
                 f"evoctl train: {arg}: no config key {key!r}; the config's keys: {', '.join(valid)}"
             )
+
+
+def group_choices() -> dict[str, list[str]]:
+    """conf/'s config groups (env, lowlevel, budget...) and the options of each, from the files there."""
+    root = Path(config_dir())
+    return {
+        group.name: sorted(p.stem for p in group.glob("*.yaml"))
+        for group in sorted(root.iterdir())
+        if group.is_dir() and group.name != "hydra"
+    }
+
+
+_PLAIN_CHOICE = re.compile(r"[\w.-]+")
+
+
+def _check_group_choices(argv: list[str]) -> None:
+    """`env=foo`: one line naming the group's options (and the nearest), where Hydra prints its whole search
+    path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) are left to it,
+    and so is everything when the search path is extended (`--config-dir`, `hydra.searchpath`): its options
+    are not all in conf/."""
+    extended = ("-sc", "--shell-completion", "-cd", "--config-dir")
+    if any(a in extended or a.lstrip("+").startswith(("hydra.searchpath", "--config-dir=")) for a in argv):
+        return
+    choices = group_choices()
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        group = key.lstrip("+~")
+        if arg.startswith("-") or not value or group not in choices:
+            continue
+        for option in value.split(","):
+            if _PLAIN_CHOICE.fullmatch(option) and option not in choices[group]:
+                near = difflib.get_close_matches(option, choices[group], n=1)
+                hint = f" (did you mean {near[0]}?)" if near else ""
+                raise SystemExit(
+                    f"evoctl train: {arg}: no {group} {option!r}{hint}; the {group} options: "
+                    f"{', '.join(choices[group])}"
+                )
 
 
 def _interrupted(run_dir: Path) -> str:
