@@ -2,17 +2,29 @@
 anneals to 0, and the checkpoint holds both policies and the PGPE state."""
 
 import csv
+import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hydra import compose, initialize_config_dir
 
 from evoctl import checkpoint
 from evoctl.algos import pgpe
 from evoctl.algos.pgpe import PGPEConfig
 from evoctl.algos.ppo import PPOConfig
-from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
+from evoctl.cli import config_dir
+from evoctl.config import (
+    AnnealConfig,
+    BudgetConfig,
+    EnvConfig,
+    LowLevelConfig,
+    TrainConfig,
+    register_schemas,
+    to_train_config,
+)
 from evoctl.train import Trainer, _abstract, _CompiledAhead, run_training
 
 
@@ -44,6 +56,31 @@ def test_alpha_follows_the_schedule_and_ends_at_zero(evocontrol_run):
     # PPO of section k at alpha(k/K), PGPE at alpha((k+1)/K), K = 2, linear
     assert alphas == {("ppo", 0): 1.0, ("pgpe", 0): 0.5, ("ppo", 1): 0.5, ("pgpe", 1): 0.0}
     assert summary["final_alpha"] == 0.0
+
+
+COS_FIFTH = 0.5 * (1 + math.cos(math.pi / 5))  # cosine at p = 0.2
+
+
+@pytest.mark.parametrize(
+    "preset, expected",
+    [  # alpha at p = 0, 0.2, 0.5, 0.8, 1, each schedule as conf/anneal/ composes it (step: 4 plateaus)
+        ("linear", [1.0, 0.8, 0.5, 0.2, 0.0]),
+        ("cosine", [1.0, COS_FIFTH, 0.5, 1 - COS_FIFTH, 0.0]),
+        ("step", [1.0, 1.0, 0.5, 0.25, 0.0]),
+        ("none", [0.0] * 5),
+        ("fixed", [0.5] * 5),
+    ],
+)
+def test_each_anneal_preset_gives_its_schedule(preset, expected):
+    """The smoke budget's K = 2 samples alpha at 0, 0.5 and 1 only, where linear, cosine and step agree:
+    the schedules themselves are checked here, from the presets through TrainConfig to the Trainer."""
+    register_schemas()
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        cfg = to_train_config(compose("config", overrides=[f"anneal={preset}", "env=reacher1d"]))
+    trainer = Trainer(cfg)
+    np.testing.assert_allclose([trainer.alpha(p) for p in (0.0, 0.2, 0.5, 0.8, 1.0)], expected, atol=1e-12)
+    pd = Trainer(dataclasses.replace(cfg, lowlevel=LowLevelConfig(name="pd")))
+    assert [pd.alpha(p) for p in (0.0, 0.5, 1.0)] == [1.0] * 3  # a baseline runs its PD alone
 
 
 def test_pgpe_improves_the_low_level_fitness(evocontrol_run):
