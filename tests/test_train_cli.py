@@ -2,8 +2,12 @@
 
 import fcntl
 import json
+import os
 import shutil
 import struct
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -269,6 +273,42 @@ def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
     assert f"{run} is in use by pid 1234 on elsewhere" in refused.stderr
     assert not (run / "checkpoints").exists() and not (run / "config.yaml").exists()
     assert (run / ".hydra" / "overrides.yaml").read_text() == "- the running job's\n"  # its record kept
+
+
+def test_a_resume_waits_for_a_lock_held_from_another_host(tmp_path):
+    """NFS keeps a crashed node's lock until the node's lease ends: a requeued job (resume=auto) waits for a
+    lock held from another host, up to EVOCTL_LOCK_WAIT_S, then trains; or is refused once that is over."""
+    run = tmp_path / "run"
+    run.mkdir()
+    args = ["train", *SMOKE, "lowlevel=pd", "budget.sections=1", "resume=auto", f"hydra.run.dir={run}"]
+    lock = open(run / LOCK_FILE, "w")  # noqa: SIM115 (released mid-test, while the second job waits)
+    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    lock.write("pid 1234 on crashed-node\n")
+    lock.flush()
+    short = evoctl(*args, cwd=tmp_path, env_extra={"EVOCTL_LOCK_WAIT_S": "3"}, timeout=120)
+    assert short.returncode == 1 and "Traceback" not in short.stderr
+    assert "in use by pid 1234 on crashed-node, training there now (after waiting 3 s)" in short.stderr
+    assert "on another host: waiting up to 3 s" in (run / "train.log").read_text()
+
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "EVOCTL_LOCK_WAIT_S": "300"}
+    with open(tmp_path / "out.txt", "w") as out:
+        job = subprocess.Popen(
+            [sys.executable, "-m", "evoctl", *args], cwd=tmp_path, env=env, stdout=out, stderr=out
+        )
+        try:
+            for _ in range(600):  # until it waits (its start-up is seconds, more on a loaded machine)
+                if "waiting up to 300 s" in (run / "train.log").read_text() or job.poll() is not None:
+                    break
+                time.sleep(0.2)
+            assert job.poll() is None, (tmp_path / "out.txt").read_text()[-3000:]
+            lock.close()  # the lease ends
+            assert job.wait(timeout=300) == 0, (tmp_path / "out.txt").read_text()[-3000:]
+        finally:
+            job.kill()
+            lock.close()
+    assert "lock acquired; training" in (run / "train.log").read_text()
+    assert checkpoint.complete_steps(run) == [1] and (run / "summary.json").is_file()
+    assert (run / LOCK_FILE).read_text().startswith(f"pid {job.pid} on ")
 
 
 @pytest.mark.slow

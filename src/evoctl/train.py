@@ -476,28 +476,29 @@ def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
 LOCK_FILE = ".evoctl.lock"
 
 
+LOCK_WAIT_ENV = "EVOCTL_LOCK_WAIT_S"
+LOCK_WAIT_S = 120.0  # an NFSv4 lease is 90 s by default: a dead client's locks last until it ends
+LOCK_POLL_S = 2.0
+
+
 @contextlib.contextmanager
-def _only_writer(run_dir: Path, guard: bool):
+def _only_writer(run_dir: Path, guard: bool, wait_s: float = 0.0):
     """Holds an exclusive `flock` on run_dir/.evoctl.lock while the run trains (if `guard`): a second
     training in the same directory (two sweep jobs given one subdir, or one command started twice) stops at
     once instead of interleaving its checkpoints and metrics with this one's. The kernel drops the lock when
     the process dies, so a killed run leaves nothing to clean up. On a filesystem without flock (Lustre
-    without -o flock, NFS without lockd) the run trains unguarded, with a warning."""
+    without -o flock, NFS without lockd) the run trains unguarded, with a warning.
+
+    On NFS a crashed node's lock outlives it until the server's lease for that node ends, so a requeued job
+    would be refused by its own dead predecessor: a lock held from another host is waited for, up to
+    `wait_s` seconds (a resume's; a holder on this host is alive, since its kernel would have dropped it)."""
     if not guard:
         yield
         return
     with open(run_dir / LOCK_FILE, "a+") as lock:
         try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _acquire(lock, run_dir, wait_s)
             locked = True
-        except BlockingIOError:
-            lock.seek(0)
-            holder = lock.read().strip() or "another process"
-            raise SystemExit(
-                f"evoctl train: {run_dir} is in use by {holder}, training there now; two jobs must not share "
-                "a run directory (hydra.run.dir, or a sweep's hydra.sweep.subdir: by default it holds each "
-                "job's overrides)"
-            ) from None
         except OSError as err:
             log.warning(
                 "%s: cannot lock it (%s); training without the guard against a second writer", run_dir, err
@@ -515,6 +516,53 @@ def _only_writer(run_dir: Path, guard: bool):
                 fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _acquire(lock, run_dir: Path, wait_s: float) -> None:
+    """flock(lock) at once, or within wait_s while another host holds it; else the refusal (SystemExit)."""
+    deadline = time.monotonic() + wait_s
+    waited = False
+    while True:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if waited:
+                log.info("%s: lock acquired; training", run_dir)
+            return
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "another process"
+            elsewhere = not holder.endswith(f" on {socket.gethostname()}")
+            if elsewhere and time.monotonic() < deadline:
+                if not waited:
+                    log.warning(
+                        "%s is locked by %s, on another host: waiting up to %.0f s for it (a crashed node's "
+                        "lock lasts until its NFS lease ends; %s sets the wait)",
+                        run_dir,
+                        holder,
+                        wait_s,
+                        LOCK_WAIT_ENV,
+                    )
+                    waited = True
+                time.sleep(LOCK_POLL_S)
+                continue
+            after = f" (after waiting {wait_s:.0f} s)" if waited else ""
+            raise SystemExit(
+                f"evoctl train: {run_dir} is in use by {holder}, training there now{after}; two jobs must "
+                "not share a run directory (hydra.run.dir, or a sweep's hydra.sweep.subdir: by default it "
+                "holds each job's overrides)"
+            ) from None
+
+
+def _lock_wait_s(cfg: TrainConfig) -> float:
+    """How long a resume (resume=auto: a requeued job) waits for another host's lock; a fresh run does not."""
+    if not cfg.resume:
+        return 0.0
+    value = os.environ.get(LOCK_WAIT_ENV, "")
+    try:
+        wait_s = float(value) if value else LOCK_WAIT_S
+    except ValueError:
+        raise SystemExit(f"evoctl train: {LOCK_WAIT_ENV}={value!r} must be a number of seconds") from None
+    return max(wait_s, 0.0)
+
+
 def run_training(
     cfg: TrainConfig, run_dir: Path | None = None, on_locked: Callable[[Path], None] | None = None
 ) -> dict:
@@ -526,7 +574,7 @@ def run_training(
     run_dir.mkdir(parents=True, exist_ok=True)
     # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
     # others wait in their first collective), so those jobs train unguarded.
-    with _only_writer(run_dir, jax.process_count() == 1):
+    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)):
         return _train_in(cfg, run_dir, on_locked)
 
 
