@@ -46,6 +46,6 @@ def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):
     result = evoctl("train", "budget=tiny", f"hydra.searchpath=[file://{tmp_path}]", "--cfg", "job")
     assert result.returncode == 0, result.stderr
     assert "name: tiny" in result.stdout and "sections: 3" in result.stdout
-    refused = evoctl("train", "budget=tiny", "--cfg", "job")
+    refused = evoctl("train", "budget=tiny")  # refused before any work
     assert refused.returncode != 0
     assert "no budget 'tiny'; the budget options: paper, small, smoke" in refused.stderr

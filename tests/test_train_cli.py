@@ -4,6 +4,7 @@ import fcntl
 import json
 import os
 import shutil
+import socket
 import struct
 import subprocess
 import sys
@@ -283,12 +284,20 @@ def test_a_resume_waits_for_a_lock_held_from_another_host(tmp_path):
     args = ["train", *SMOKE, "lowlevel=pd", "budget.sections=1", "resume=auto", f"hydra.run.dir={run}"]
     lock = open(run / LOCK_FILE, "w")  # noqa: SIM115 (released mid-test, while the second job waits)
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    lock.write(f"pid 1234 on {socket.gethostname()}\n")  # alive: its kernel would have dropped it
+    lock.flush()
+    here = evoctl(*args, cwd=tmp_path, env_extra={"EVOCTL_LOCK_WAIT_S": "300"}, timeout=120)
+    assert here.returncode == 1 and f"in use by pid 1234 on {socket.gethostname()}, training there now;" in (
+        here.stderr
+    )
+    lock.seek(0)
+    lock.truncate()
     lock.write("pid 1234 on crashed-node\n")
     lock.flush()
     short = evoctl(*args, cwd=tmp_path, env_extra={"EVOCTL_LOCK_WAIT_S": "3"}, timeout=120)
     assert short.returncode == 1 and "Traceback" not in short.stderr
     assert "in use by pid 1234 on crashed-node, training there now (after waiting 3 s)" in short.stderr
-    assert "on another host: waiting up to 3 s" in (run / "train.log").read_text()
+    assert "not on this host: waiting up to 3 s" in (run / "train.log").read_text()
 
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "EVOCTL_LOCK_WAIT_S": "300"}
     with open(tmp_path / "out.txt", "w") as out:
@@ -301,12 +310,15 @@ def test_a_resume_waits_for_a_lock_held_from_another_host(tmp_path):
                     break
                 time.sleep(0.2)
             assert job.poll() is None, (tmp_path / "out.txt").read_text()[-3000:]
+            assert (
+                "waiting up to 300 s" in (run / "train.log").read_text()
+            )  # not a start-up slower than 120 s
             lock.close()  # the lease ends
             assert job.wait(timeout=300) == 0, (tmp_path / "out.txt").read_text()[-3000:]
         finally:
             job.kill()
             lock.close()
-    assert "lock acquired; training" in (run / "train.log").read_text()
+    assert "lock acquired after" in (run / "train.log").read_text()
     assert checkpoint.complete_steps(run) == [1] and (run / "summary.json").is_file()
     assert (run / LOCK_FILE).read_text().startswith(f"pid {job.pid} on ")
 

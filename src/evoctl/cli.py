@@ -136,20 +136,23 @@ _PLAIN_CHOICE = re.compile(r"[\w.-]+")
 
 def _check_group_choices(argv: list[str]) -> None:
     """`env=foo`: one line naming the group's options (and the nearest), where Hydra prints its whole search
-    path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) are left to it,
-    and so is everything when the search path is extended (`--config-dir`, `hydra.searchpath`): its options
-    are not all in conf/."""
-    extended = ("-sc", "--shell-completion", "-cd", "--config-dir")
-    if any(a in extended or a.lstrip("+").startswith(("hydra.searchpath", "--config-dir=")) for a in argv):
+    path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) and `null`
+    are left to it. So is the whole command line when it has a flag other than -m (`--config-dir`, `-cp`,
+    `-cn`, `--help`, `--cfg`...) or extends the search path (`hydra.searchpath`): the options may not all be
+    in conf/. A search path set in a config file or by a plugin is not seen here."""
+    if any(
+        (a.startswith("-") and a not in ("-m", "--multirun")) or a.lstrip("+").startswith("hydra.searchpath")
+        for a in argv
+    ):
         return
     choices = group_choices()
     for arg in argv:
         key, _, value = arg.partition("=")
         group = key.lstrip("+~")
-        if arg.startswith("-") or not value or group not in choices:
+        if not value or group not in choices:
             continue
-        for option in value.split(","):
-            if _PLAIN_CHOICE.fullmatch(option) and option not in choices[group]:
+        for option in (o.strip().removesuffix(".yaml") for o in value.split(",")):
+            if _PLAIN_CHOICE.fullmatch(option) and option not in (*choices[group], "null"):
                 near = difflib.get_close_matches(option, choices[group], n=1)
                 hint = f" (did you mean {near[0]}?)" if near else ""
                 raise SystemExit(

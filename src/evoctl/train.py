@@ -509,6 +509,7 @@ def _only_writer(run_dir: Path, guard: bool, wait_s: float = 0.0):
             lock.truncate()
             lock.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
             lock.flush()
+            os.fsync(lock.fileno())  # on the server before this node can crash, for the next job's wait
         try:
             yield
         finally:
@@ -518,36 +519,43 @@ def _only_writer(run_dir: Path, guard: bool, wait_s: float = 0.0):
 
 def _acquire(lock, run_dir: Path, wait_s: float) -> None:
     """flock(lock) at once, or within wait_s while another host holds it; else the refusal (SystemExit)."""
-    deadline = time.monotonic() + wait_s
+    start = time.monotonic()
     waited = False
     while True:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             if waited:
-                log.info("%s: lock acquired; training", run_dir)
+                log.info("%s: lock acquired after %.0f s; training", run_dir, time.monotonic() - start)
             return
         except BlockingIOError:
-            lock.seek(0)
-            holder = lock.read().strip() or "another process"
-            elsewhere = not holder.endswith(f" on {socket.gethostname()}")
-            if elsewhere and time.monotonic() < deadline:
-                if not waited:
-                    log.warning(
-                        "%s is locked by %s, on another host: waiting up to %.0f s for it (a crashed node's "
-                        "lock lasts until its NFS lease ends; %s sets the wait)",
-                        run_dir,
-                        holder,
-                        wait_s,
-                        LOCK_WAIT_ENV,
-                    )
-                    waited = True
-                time.sleep(LOCK_POLL_S)
-                continue
-            after = f" (after waiting {wait_s:.0f} s)" if waited else ""
+            pass
+        lock.seek(0)
+        holder = lock.read().strip()  # "pid N on HOST"; empty while a holder writes it, or a crashed one's
+        elsewhere = not holder.endswith(f" on {socket.gethostname()}")
+        left = wait_s - (time.monotonic() - start)
+        holder = holder or "another process"
+        if not elsewhere or left <= 0:
+            after = f" (after waiting {time.monotonic() - start:.0f} s)" if waited else ""
             raise SystemExit(
                 f"evoctl train: {run_dir} is in use by {holder}, training there now{after}; two jobs must "
                 "not share a run directory (hydra.run.dir, or a sweep's hydra.sweep.subdir: by default it "
                 "holds each job's overrides)"
+            )
+        if not waited:
+            log.warning(
+                "%s is locked by %s, not on this host: waiting up to %.0f s for it (a crashed node's lock "
+                "lasts until its NFS lease ends; %s sets the wait)",
+                run_dir,
+                holder,
+                wait_s,
+                LOCK_WAIT_ENV,
+            )
+            waited = True
+        try:
+            time.sleep(min(LOCK_POLL_S, left))
+        except KeyboardInterrupt:  # not the run's Ctrl-C: this job never held the directory
+            raise SystemExit(
+                f"evoctl train: interrupted while waiting for {run_dir}'s lock (held by {holder})"
             ) from None
 
 
