@@ -202,8 +202,16 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     assert "already holds episodes.csv, summary.csv, table.md, scores.png" in refused.stderr
     assert "overwrite=true" in refused.stderr and "Traceback" not in refused.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-
     pd_run = root / "sweep" / PD_RUN
+    into_run = evoctl("eval", f"runs={pd_run}", f"out={pd_run}", "overwrite=true", cwd=root, timeout=120)
+    assert into_run.returncode != 0 and "Traceback" not in into_run.stderr
+    assert f"out={pd_run} is a training run's directory" in into_run.stderr
+    under_file = evoctl(
+        "eval", f"runs={pd_run}", f"out={pd_run / 'config.yaml' / 'x'}", cwd=root, timeout=120
+    )
+    assert under_file.returncode != 0 and "Traceback" not in under_file.stderr
+    assert f"out={pd_run / 'config.yaml' / 'x'}: cannot create it (Not a directory)" in under_file.stderr
+
     replaced = evoctl(
         "eval", f"runs={pd_run}", f"episodes={EPISODES}", f"out={out}", "overwrite=true", cwd=root
     )
@@ -358,6 +366,11 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         # a baseline ignores the anneal and PGPE: the same training
         (Path("e"), dataclasses.replace(pd_run, seed=1, anneal=AnnealConfig("none"))),
         (Path("g"), dataclasses.replace(pd_run, pgpe=dataclasses.replace(base.pgpe, generations=2))),
+        # its own final evaluation's length: not what it trained either
+        (
+            Path("h"),
+            dataclasses.replace(pd_run, seed=2, budget=dataclasses.replace(base.budget, eval_episodes=8)),
+        ),
     ]
     labels = method_labels(runs)
     assert labels == {
@@ -368,6 +381,7 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         Path("d"): "pd",
         Path("e"): "pd",
         Path("g"): "pd",
+        Path("h"): "pd",
     }
     episodes = pd.DataFrame(
         [("reacher1d", "pd", seed, run, 1, 2, 0, 1.0, 0.0) for seed, run in ((0, "x"), (0, "y"), (1, "z"))],

@@ -112,6 +112,24 @@ def test_baselines_below_random_swap_the_score_ci_ends():
     assert pd_row["score_ci_low"] < 100.0 < pd_row["score_ci_high"]
 
 
+def test_a_table_whose_baselines_are_below_random_bolds_the_best_return_and_says_why():
+    """J_best < J_random (small budgets): R reverses the returns' order, so the highest score is the worst
+    method. Bold follows the return, and a note names the env; J_best missing elsewhere reads n/a."""
+    episodes = make_episodes(
+        {("ant", "pd", 0): [-5.0, -3.0], ("ant", "mlp", 0): [-1.0, 0.0], ("hopper", "mlp", 0): [1.0, 2.0]}
+    )
+    method_returns = scores.compute_method_returns(episodes)
+    references = scores.compute_references(method_returns, {"ant": -2.0, "hopper": 0.0})
+    assert scores.reversed_references(references)["env"].tolist() == ["ant"]  # hopper: no J_best (NaN)
+    lines = scores.format_table(scores.compute_summary(method_returns, references)).splitlines()
+    ant = next(line for line in lines if line.startswith("| ant |")).split(" | ")
+    assert ant[1].startswith("100.0 ± ") and not ant[1].startswith("**")  # pd: -4 against random's -2
+    assert ant[2] == "**-75.0 ± 49.0** |"  # mlp's -0.5 is the best return: 100 (-0.5 + 2) / (-4 + 2)
+    notes = [line for line in lines if line.startswith("J_best ≤ J_random on ant:")]
+    assert len(notes) == 1 and "bold marks the highest return" in notes[0]
+    assert "| hopper | 0.000 | n/a | — |" in lines
+
+
 def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):
     method_returns = scores.compute_method_returns(episodes)
     first = scores.compute_summary(method_returns, scores.compute_references(method_returns, {"ant": 1.0}))

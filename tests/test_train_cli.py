@@ -238,6 +238,9 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert checkpoint.complete_steps(run) == [1, 2] and (run / "summary.json").is_file()
+    # the resumes kept the run's record of how it was launched (theirs composed the defaults)
+    assert OmegaConf.load(run / ".hydra" / "overrides.yaml") == [*SMOKE, "lowlevel=pd"]
+    assert OmegaConf.load(run / ".hydra" / "config.yaml").lowlevel.name == "pd"
 
 
 @pytest.mark.slow

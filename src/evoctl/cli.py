@@ -90,9 +90,13 @@ def _save_hydra_files(task_cfg, run_dir: Path) -> None:
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
+    from evoctl.config import AUTO_RESUME
+
     hydra_cfg = HydraConfig.get()
     if hydra_cfg.output_subdir is not None:  # the user asked Hydra for it: Hydra has written it
         return
+    if task_cfg.get("resume") not in (None, AUTO_RESUME):  # resume=<dir> composed the defaults: keep the
+        return  # run's own record (resume=auto composed the run's config, checked the same)
     out = run_dir / HYDRA_FILES_DIR
     out.mkdir(exist_ok=True)
     for name, node in (

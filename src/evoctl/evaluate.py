@@ -169,6 +169,8 @@ def env_options(env_cfg: EnvConfig) -> str:
 # Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
 # differ only there share one compiled `evaluate` (`devices` only shards training).
 RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
+# Keys that change only a run's own final evaluation (summary.json), not what it trains: not a variant.
+EVAL_ONLY_KEYS = {"budget.eval_episodes"}
 
 
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
@@ -404,6 +406,11 @@ def _reporting(out: Path):
 def _check_out(args: EvalArgs) -> None:
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"out={args.out}: exists and is not a directory")
+    if checkpoint.is_run_dir(args.out):
+        raise UsageError(
+            f"out={args.out} is a training run's directory (its own curves.png and files would be mixed with "
+            "the evaluation's); choose another out="
+        )
     existing = [name for name in OUTPUT_FILES if (args.out / name).exists()]
     if existing and not args.overwrite:
         raise UsageError(
@@ -484,14 +491,18 @@ def evaluate_runs(
 
 def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     """The config keys, dotted, that can tell two runs of one method apart in the table: all but those that
-    do not change what a run trains (RUN_ONLY_FIELDS), the env's (rows, not columns), the anneal's
-    (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
+    do not change what a run trains (RUN_ONLY_FIELDS, EVAL_ONLY_KEYS), the env's (rows, not columns), the
+    anneal's (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
     from evoctl.controllers import CONTROLLERS
 
     trains = CONTROLLERS[cfg.lowlevel.name].func.trainable  # a partial of the controller class
     unread = ("env.", "anneal.") + (() if trains else ("pgpe.",))
     keys = flat_keys(to_dict(cfg))
-    return {k: v for k, v in keys.items() if k not in RUN_ONLY_FIELDS and not k.startswith(unread)}
+    return {
+        k: v
+        for k, v in keys.items()
+        if k not in RUN_ONLY_FIELDS and k not in EVAL_ONLY_KEYS and not k.startswith(unread)
+    }
 
 
 def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
@@ -609,7 +620,10 @@ def main(argv: Sequence[str]) -> None:
         print(f"evoctl eval: {line}", file=sys.stderr)
     if not run_dirs:
         raise SystemExit("evoctl eval: no run to evaluate")
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SystemExit(f"evoctl eval: out={args.out}: cannot create it ({err.strerror or err})") from None
     # Muted to the end of the process: a corrupt checkpoint's abandoned reads print until it exits.
     checkpoint.mute_read_failures()
     with _reporting(args.out) as progress:
@@ -632,6 +646,16 @@ def main(argv: Sequence[str]) -> None:
         references = scores.compute_references(method_returns, random, fixed)
         for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
             log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
+        for ref in scores.reversed_references(references).itertuples():
+            log.warning(
+                "%s: J_best = %.3f (%s) is not above J_random = %.3f: no baseline beats random torques, so R "
+                "is reversed or undefined there (a higher score is a lower return); compare the returns "
+                "(summary.csv), or train the baselines longer",
+                ref.env,
+                ref.best_baseline_return,
+                ref.best_baseline_method or "reference",
+                ref.random_return,
+            )
         summary = scores.compute_summary(method_returns, references)
         written = write_outputs(episodes, summary, args)
         for line in problems + skipped:

@@ -299,6 +299,17 @@ def _unfinished_counts(summary: pd.DataFrame) -> str:
     )
 
 
+def reversed_references(references: pd.DataFrame) -> pd.DataFrame:
+    """The rows (env, random_return, best_baseline_return...) where J_best <= J_random: no baseline beats
+    random torques, so R reverses the order of the returns (or is undefined, at equality)."""
+    best, random = references["best_baseline_return"], references["random_return"]
+    return references[np.isfinite(best) & np.isfinite(random) & (best <= random)]
+
+
+def _number(value: float) -> str:
+    return f"{value:.3f}" if np.isfinite(value) else "n/a"
+
+
 def format_cell(score: float, low: float, high: float) -> str:
     if not np.isfinite(score):
         return "n/a"
@@ -309,7 +320,8 @@ def format_cell(score: float, low: float, high: float) -> str:
 
 def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scores R") -> str:
     """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
-    the best score of each row in bold, like the paper's Table 3."""
+    the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
+    unless J_best <= J_random reverses R: a note under the table says so)."""
     methods = method_order(summary["method"])
     envs = sorted(summary["env"].unique())
     cells = summary.set_index(["env", "method"])
@@ -321,8 +333,9 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
     ]
     for env in envs:
         row = cells.loc[env]
-        scores = row["normalized_score"].astype(float)
-        best = scores.max() if np.isfinite(scores).any() else math.nan
+        scores, returns = row["normalized_score"].astype(float), row["mean_return"].astype(float)
+        scored = np.isfinite(scores) & np.isfinite(returns)
+        best = returns[scored].max() if scored.any() else math.nan
         cols = []
         for method in methods:
             if method not in row.index:
@@ -330,10 +343,11 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
                 continue
             r = row.loc[method]
             cell = format_cell(r["normalized_score"], r["score_ci_low"], r["score_ci_high"])
-            cell = f"**{cell}**" if r["normalized_score"] == best else cell
+            cell = f"**{cell}**" if np.isfinite(r["normalized_score"]) and r["mean_return"] == best else cell
             cols.append(cell + UNFINISHED_MARK if r["n_unfinished"] > 0 else cell)
         lines.append(f"| {env} | " + " | ".join(cols) + " |")
     refs = summary.drop_duplicates("env").set_index("env").loc[envs]
+    flipped = reversed_references(refs.reset_index())["env"].tolist()
     lines += [
         "",
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
@@ -348,13 +362,23 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
             if (summary["n_unfinished"] > 0).any()
             else []
         ),
+        *(
+            [
+                "",
+                f"J_best ≤ J_random on {', '.join(flipped)}: no baseline beats uniformly random torques, so "
+                "R is reversed or undefined there (a higher score is a lower return); bold marks the "
+                "highest return. Compare the returns (summary.csv), or train the baselines longer.",
+            ]
+            if flipped
+            else []
+        ),
         "",
         "| Environment | J_random | J_best | best baseline |",
         "|---|---:|---:|---|",
     ]
     for env, ref in refs.iterrows():
         lines.append(
-            f"| {env} | {ref['random_return']:.3f} | {ref['best_baseline_return']:.3f} | "
+            f"| {env} | {_number(ref['random_return'])} | {_number(ref['best_baseline_return'])} | "
             f"{ref['best_baseline_method'] or '—'} |"
         )
     unsafe = [env for env in envs if (cells.loc[env]["mean_violations"] > 0).any()]
