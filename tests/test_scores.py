@@ -1,6 +1,7 @@
 """The normalized-score arithmetic of `evoctl eval` (scores.py) against direct formulas; no JAX."""
 
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -306,3 +307,29 @@ def test_learning_curves_sort_a_runs_steps_and_average_a_step_logged_twice():
     metrics = pd.DataFrame(rows, columns=["phase", "sim_steps", "train/return"])
     curve = scores.compute_learning_curves([("ant", "pd", metrics)]).set_index("sim_steps")
     assert list(curve.index) == [10, 20, 30] and curve["mean_return"].tolist() == [1.0, 3.0, 3.0]
+
+
+def test_scores_png_draws_n_a_and_missing_methods_without_warnings(tmp_path):
+    """An env without J_best (every score NaN) and a method not run on an env: no bar, no NaN warning; the
+    long variant label goes into a legend beside the axes, which widens the image instead of hiding bars."""
+    from PIL import Image
+
+    from evoctl import plots
+
+    episodes = make_episodes(
+        {
+            ("ant", "pd", 0): [1.0, 2.0],
+            ("ant", "mlp{pgpe.generations=2,ppo.learning_rate=0.0003}", 0): [3.0, 4.0],
+            ("hopper", "mlp{pgpe.generations=2,ppo.learning_rate=0.0003}", 0): [1.0, 2.0],
+        }
+    )
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 0.0})
+    )
+    assert summary.set_index(["env", "method"])["normalized_score"].isna().sum() == 1  # hopper: no J_best
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plots.plot_scores(summary, tmp_path / "scores.png")
+    width, height = Image.open(tmp_path / "scores.png").size
+    assert width > 6.0 * 120 > height  # the 6-inch figure at 120 dpi (cropped tight), and the legend beside

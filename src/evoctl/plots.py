@@ -83,7 +83,9 @@ def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
 
 
 def plot_scores(summary: pd.DataFrame, path: Path) -> None:
-    """scores.png: grouped bars of the normalized score per env and method with their 95% CIs."""
+    """scores.png: grouped bars of the normalized score per env and method with their 95% CIs; a method
+    without a score on an env (no J_best there) is marked n/a. The legend sits right of the axes, so long
+    variant labels (`mlp{pgpe.generations=2}`) take no room from the bars."""
     methods = scores.method_order(summary["method"])
     envs = sorted(summary["env"].unique())
     width = 0.8 / len(methods)
@@ -96,12 +98,17 @@ def plot_scores(summary: pd.DataFrame, path: Path) -> None:
             np.stack([score - rows["score_ci_low"].to_numpy(np.float64), rows["score_ci_high"] - score]),
             nan=0.0,
         )
-        ax.bar(x, np.nan_to_num(score), width, yerr=err, capsize=2, label=method)
+        bars = ax.bar(x, score, width, yerr=err, capsize=2, label=method)  # NaN: no bar
+        evaluated = rows["mean_return"].notna().to_numpy()  # a method not run on an env: no mark at all
+        for at in np.flatnonzero(evaluated & ~np.isfinite(score)):
+            ax.text(
+                x[at], 0.0, "n/a", ha="center", va="bottom", fontsize=7, color=bars.patches[0].get_facecolor()
+            )
     ax.axhline(0.0, color="black", linewidth=0.8)
     ax.axhline(100.0, color="gray", linewidth=0.8, linestyle="--")
     ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if len(envs) > 4 else 0, ha="right")
     ax.set_ylabel("normalized score R (95% CI)")
     ax.set_title("0 = random torques, 100 = best non-EvoControl method")
-    ax.legend(fontsize="small", ncols=min(len(methods), 4))
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
-    fig.savefig(path, dpi=120, metadata={"Software": None})
+    fig.savefig(path, dpi=120, bbox_inches="tight", metadata={"Software": None})
