@@ -296,7 +296,7 @@ def test_learning_curves_pool_runs_on_the_union_of_their_steps_without_extrapola
     assert list(pd_curve["n_runs"]) == [2, 2, 2, 1]  # the second run ends at 30: not extrapolated to 40
     np.testing.assert_allclose(pd_curve["mean_return"], [2.0, (2.5 + 4.0) / 2, 4.0, 4.0])
     low, high = pd_curve.loc[10, ["return_ci_low", "return_ci_high"]]
-    assert low == pytest.approx(2.0 - scores.Z_95 * math.sqrt(2.0) / math.sqrt(2))
+    assert low == pytest.approx(2.0 - 12.706204736 * math.sqrt(2.0) / math.sqrt(2))  # t(0.975, 1 dof)
     assert high == pytest.approx(4 - low)
     assert math.isnan(pd_curve.loc[40, "return_ci_low"])  # one run: no spread
     assert curves[curves["method"] == "mlp"]["mean_return"].tolist() == [0.0, 1.0]

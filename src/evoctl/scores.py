@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import scipy.stats
 
 EPISODE_COLUMNS = (
     "env",
@@ -73,8 +74,10 @@ def method_order(methods) -> list[str]:
     return sorted(set(methods), key=lambda m: (is_evocontrol(m), m))
 
 
-def compute_ci(values) -> tuple[float, float, float]:
-    """(mean, low, high) of the 95% normal-approximation CI of the mean of `values` [n]; NaNs are ignored.
+def compute_ci(values, student: bool = False) -> tuple[float, float, float]:
+    """(mean, low, high) of the 95% CI of the mean of `values` [n]; NaNs are ignored. The normal
+    approximation (the scores: hundreds of pooled episodes), or with `student` Student's t with n - 1 degrees
+    of freedom (the curves: a few runs, where 1.96 would understate the spread: t is 12.7 for two).
 
     With fewer than two values the spread is unknown and low = high = NaN.
     """
@@ -85,7 +88,8 @@ def compute_ci(values) -> tuple[float, float, float]:
     mean = float(x.mean())
     if x.size < 2:
         return mean, math.nan, math.nan
-    half = Z_95 * float(x.std(ddof=1)) / math.sqrt(x.size)
+    quantile = float(scipy.stats.t.ppf(0.975, x.size - 1)) if student else Z_95
+    half = quantile * float(x.std(ddof=1)) / math.sqrt(x.size)
     return mean, mean - half, mean + half
 
 
@@ -124,9 +128,9 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
 def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.DataFrame:
     """curves.csv (CURVE_COLUMNS) from (env, method, metrics.csv frame) per run: the PPO training return
     (`train/return`, the episodes of sampled actions that ended in an update) against simulator steps (PPO's
-    and PGPE's), its mean and 95% CI over the runs of each env and method at every simulator-step count any
-    of them logged. Each run is interpolated linearly between its own points, never beyond them; updates in
-    which no episode ended have no return and are skipped."""
+    and PGPE's), its mean and 95% CI (Student's t) over the runs of each env and method at every step count
+    any of them logged. Each run is interpolated linearly between its own points, never beyond them;
+    updates in which no episode ended have no return and are skipped."""
     groups: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for env, method, metrics in runs:
         ppo = metrics[metrics["phase"] == "ppo"]
@@ -142,7 +146,7 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
             [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
         )
         for at, column in zip(grid, values.T, strict=True):
-            mean, low, high = compute_ci(column)
+            mean, low, high = compute_ci(column, student=True)
             rows.append(
                 {
                     "env": env,
