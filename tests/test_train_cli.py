@@ -67,7 +67,12 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
         (["env.obstacle_prob=0.5"], "env 'reacher1d' has no option obstacle_prob"),
         (["anneal.schedule=sideways"], "anneal.schedule='sideways'; valid: linear"),
         (["resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
-        (["+budget.x=3"], "unknown config key(s) budget.x; budget has: eval_episodes, hl_steps"),
+        (["+budget.x=3"], "+budget.x=3: no config key 'budget.x'; budget has: name, hl_steps, sections"),
+        (
+            ["ppo.lerning_rate=1e-4"],
+            "no config key 'ppo.lerning_rate' (did you mean ppo.learning_rate?); ppo",
+        ),
+        (["seed.x=1"], "seed.x=1: seed is a value, not a group of keys"),
         (["foo=1"], "foo=1: no config key 'foo'; the config's keys: env, lowlevel, ppo, pgpe, anneal"),
         (["+foo.bar=1"], "+foo.bar=1: no config key 'foo.bar'; the config's keys: env, lowlevel"),
         (["seed=-1"], "seed=-1: must be an integer >= 0"),

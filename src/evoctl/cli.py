@@ -108,21 +108,31 @@ def _save_hydra_files(task_cfg, run_dir: Path) -> None:
 
 
 def _check_top_level_keys(argv: list[str]) -> None:
-    """An override of a key the config does not have (`foo=1`, `+foo=1`): one line naming the valid ones.
-    Hydra's own message for `foo=1` suggests `+foo=1`, which cannot work either."""
-    from evoctl.config import top_level_keys
+    """An override of a key the config does not have (`foo=1`, `+foo=1`, `ppo.lerning_rate=1e-4`): one line
+    naming the valid ones (and the nearest). Hydra's own message suggests `+foo=1`, which cannot work
+    either."""
+    from evoctl.config import group_keys, top_level_keys
 
     if any(arg in ("-sc", "--shell-completion") for arg in argv):  # its words are not overrides
         return
-    valid = top_level_keys()
+    valid, groups = top_level_keys(), group_keys()
     for arg in argv:
         key = arg.split("=", 1)[0].lstrip("+~")
         if arg.startswith("-") or "=" not in arg or key.startswith("hydra") or "/" in key or "@" in key:
             continue
-        if key.split(".", 1)[0] not in valid:
-            raise SystemExit(
-                f"evoctl train: {arg}: no config key {key!r}; the config's keys: {', '.join(valid)}"
-            )
+        top, _, rest = key.partition(".")
+        if top not in valid:
+            known, name, prefix, where = valid, top, "", "the config's keys"
+        elif rest and top in groups:
+            known, name, prefix, where = groups[top], rest.split(".", 1)[0], f"{top}.", f"{top} has"
+        elif rest:
+            raise SystemExit(f"evoctl train: {arg}: {top} is a value, not a group of keys")
+        else:
+            continue
+        if name not in known:
+            near = difflib.get_close_matches(name, known, n=1)
+            hint = f" (did you mean {prefix}{near[0]}?)" if near else ""
+            raise SystemExit(f"evoctl train: {arg}: no config key {key!r}{hint}; {where}: {', '.join(known)}")
 
 
 def group_choices() -> dict[str, list[str]]:

@@ -195,6 +195,16 @@ def top_level_keys() -> list[str]:
     return [f.name for f in dataclasses.fields(TrainConfig)]
 
 
+def group_keys() -> dict[str, list[str]]:
+    """The keys of each group of keys in the config (`ppo`: PPOConfig's fields...), for messages."""
+    hints = typing.get_type_hints(TrainConfig)
+    return {
+        f.name: [field.name for field in dataclasses.fields(hints[f.name])]
+        for f in dataclasses.fields(TrainConfig)
+        if dataclasses.is_dataclass(hints[f.name])
+    }
+
+
 def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
     """DictConfig (or a plain dict, e.g. a checkpoint's) -> validated frozen TrainConfig."""
     data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
