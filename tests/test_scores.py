@@ -126,9 +126,15 @@ def test_a_table_whose_baselines_are_below_random_bolds_the_best_return_and_says
     ant = next(line for line in lines if line.startswith("| ant |")).split(" | ")
     assert ant[1].startswith("100.0 ± ") and not ant[1].startswith("**")  # pd: -4 against random's -2
     assert ant[2] == "**-75.0 ± 49.0** |"  # mlp's -0.5 is the best return: 100 (-0.5 + 2) / (-4 + 2)
-    notes = [line for line in lines if line.startswith("J_best ≤ J_random on ant:")]
+    notes = [line for line in lines if line.startswith("J_best < J_random on ant:")]
     assert len(notes) == 1 and "bold marks the highest return" in notes[0]
     assert "| hopper | 0.000 | n/a | — |" in lines
+
+    level = scores.compute_references(method_returns, {"ant": -4.0, "hopper": 0.0})  # J_random = pd's -4
+    lines = scores.format_table(scores.compute_summary(method_returns, level)).splitlines()
+    assert "| ant | n/a | n/a |" in lines and not any("**" in line for line in lines)
+    assert "J_best = J_random on ant: R is undefined there (its scores are n/a); compare" in "\n".join(lines)
+    assert not any(line.startswith("J_best < J_random") for line in lines)
 
 
 def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):

@@ -95,9 +95,10 @@ def _save_hydra_files(task_cfg, run_dir: Path) -> None:
     hydra_cfg = HydraConfig.get()
     if hydra_cfg.output_subdir is not None:  # the user asked Hydra for it: Hydra has written it
         return
-    if task_cfg.get("resume") not in (None, AUTO_RESUME):  # resume=<dir> composed the defaults: keep the
-        return  # run's own record (resume=auto composed the run's config, checked the same)
     out = run_dir / HYDRA_FILES_DIR
+    # resume=<dir> composed the defaults: the run's own record stays (resume=auto composed the run's config)
+    if task_cfg.get("resume") not in (None, AUTO_RESUME) and out.is_dir():
+        return
     out.mkdir(exist_ok=True)
     for name, node in (
         ("config.yaml", task_cfg),

@@ -31,7 +31,15 @@ import pandas as pd
 
 from evoctl import checkpoint, scores
 from evoctl.checkpoint import brief_error
-from evoctl.config import EnvConfig, TrainConfig, flat_keys, to_dict, to_train_config, upgrade_saved_config
+from evoctl.config import (
+    BudgetConfig,
+    EnvConfig,
+    TrainConfig,
+    flat_keys,
+    to_dict,
+    to_train_config,
+    upgrade_saved_config,
+)
 from evoctl.envs import EvoEnv, make_env
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.plots import plot_scores, plot_training_curves
@@ -177,7 +185,8 @@ def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
     """The Trainer for evaluating a run of `cfg`, shared (with its compiled `evaluate`) by all runs that
     differ only in their seed; and the abstract TrainState (`jax.eval_shape`) their checkpoints fill."""
     independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
-    return _trainer_and_template(dataclasses.replace(cfg, **independent))
+    budget = dataclasses.replace(cfg.budget, eval_episodes=BudgetConfig.eval_episodes)  # EVAL_ONLY_KEYS
+    return _trainer_and_template(dataclasses.replace(cfg, budget=budget, **independent))
 
 
 @functools.cache
@@ -647,14 +656,21 @@ def main(argv: Sequence[str]) -> None:
         for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
             log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
         for ref in scores.reversed_references(references).itertuples():
+            level = ref.best_baseline_return == ref.random_return
+            consequence = (
+                "R is undefined there (its scores are n/a)"
+                if level
+                else "no baseline beats random torques, so R is reversed there (a higher score is a lower "
+                "return); train the baselines longer, or"
+            )
             log.warning(
-                "%s: J_best = %.3f (%s) is not above J_random = %.3f: no baseline beats random torques, so R "
-                "is reversed or undefined there (a higher score is a lower return); compare the returns "
-                "(summary.csv), or train the baselines longer",
+                "%s: J_best = %.3f (%s) is %s J_random = %.3f: %s compare the returns (summary.csv)",
                 ref.env,
                 ref.best_baseline_return,
                 ref.best_baseline_method or "reference",
+                "equal to" if level else "below",
                 ref.random_return,
+                consequence + (";" if level else ""),
             )
         summary = scores.compute_summary(method_returns, references)
         written = write_outputs(episodes, summary, args)

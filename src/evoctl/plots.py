@@ -99,14 +99,23 @@ def plot_scores(summary: pd.DataFrame, path: Path) -> None:
             nan=0.0,
         )
         bars = ax.bar(x, score, width, yerr=err, capsize=2, label=method)  # NaN: no bar
-        evaluated = rows["mean_return"].notna().to_numpy()  # a method not run on an env: no mark at all
+        evaluated = rows["n_seeds"].notna().to_numpy()  # a method not run on an env: no mark at all
         for at in np.flatnonzero(evaluated & ~np.isfinite(score)):
             ax.text(
-                x[at], 0.0, "n/a", ha="center", va="bottom", fontsize=7, color=bars.patches[0].get_facecolor()
+                x[at],
+                0.0,
+                "n/a",
+                ha="center",
+                va="bottom",
+                fontsize=7,
+                clip_on=True,
+                color=bars.patches[0].get_facecolor(),
             )
     ax.axhline(0.0, color="black", linewidth=0.8)
     ax.axhline(100.0, color="gray", linewidth=0.8, linestyle="--")
-    ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if len(envs) > 4 else 0, ha="right")
+    ax.set_xlim(-0.5, len(envs) - 0.5)  # NaN bars and text do not size the axis: every env's slot shown
+    tilt = len(envs) > 4
+    ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if tilt else 0, ha="right" if tilt else "center")
     ax.set_ylabel("normalized score R (95% CI)")
     ax.set_title("0 = random torques, 100 = best non-EvoControl method")
     ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)

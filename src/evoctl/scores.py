@@ -351,7 +351,9 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
             cols.append(cell + UNFINISHED_MARK if r["n_unfinished"] > 0 else cell)
         lines.append(f"| {env} | " + " | ".join(cols) + " |")
     refs = summary.drop_duplicates("env").set_index("env").loc[envs]
-    flipped = reversed_references(refs.reset_index())["env"].tolist()
+    flipped = reversed_references(refs.reset_index())
+    level = flipped["best_baseline_return"] == flipped["random_return"]
+    reversed_envs, level_envs = flipped.loc[~level, "env"].tolist(), flipped.loc[level, "env"].tolist()
     lines += [
         "",
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
@@ -369,11 +371,20 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
         *(
             [
                 "",
-                f"J_best ≤ J_random on {', '.join(flipped)}: no baseline beats uniformly random torques, so "
-                "R is reversed or undefined there (a higher score is a lower return); bold marks the "
-                "highest return. Compare the returns (summary.csv), or train the baselines longer.",
+                f"J_best < J_random on {', '.join(reversed_envs)}: no baseline beats uniformly random "
+                "torques, so R is reversed there (a higher score is a lower return); bold marks the highest "
+                "return. Compare the returns (summary.csv), or train the baselines longer.",
             ]
-            if flipped
+            if reversed_envs
+            else []
+        ),
+        *(
+            [
+                "",
+                f"J_best = J_random on {', '.join(level_envs)}: R is undefined there (its scores are n/a); "
+                "compare the returns (summary.csv).",
+            ]
+            if level_envs
             else []
         ),
         "",
