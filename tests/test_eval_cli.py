@@ -225,6 +225,16 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     assert summary["random_return"].iloc[0] == old["random_return"].iloc[0]
     assert (out / "random_reference.csv").read_bytes() == before["random_reference.csv"]
 
+    copy = root / "zz-copies" / "pd"  # a whole copy of the run, after it by path: skipped before its rollouts
+    shutil.copytree(pd_run, copy)
+    once = evoctl("eval", f"runs={pd_run},{copy}", f"episodes={EPISODES}", f"out={root / 'out_e'}", cwd=root)
+    assert once.returncode == 0, once.stderr[-3000:]
+    assert f"[2/2] skipped {copy}: the same config and seed as {pd_run} (checkpoint 2; this one's: 2)" in (
+        once.stderr
+    )
+    assert once.stderr.count(": return ") == 1  # one evaluation's rollouts, not two
+    assert pd.read_csv(root / "out_e" / "episodes.csv")["run_dir"].unique().tolist() == [str(pd_run)]
+
 
 @pytest.mark.slow
 def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):

@@ -435,12 +435,19 @@ def evaluate_runs(
     env config of its first run (J_random's; runs that disagree are reported) and a line per skipped run."""
     frames, skipped, evaluated = [], [], []
     env_cfgs: dict[str, EnvConfig] = {}
+    trained: dict[tuple, tuple[Path, int]] = {}  # one training's evaluated run, for copies of it (below)
     task = progress.add_task("checkpoints", total=len(run_dirs), status="")
     for i, run_dir in enumerate(run_dirs, 1):
         progress.update(task, status=run_dir.name)
         t0 = time.perf_counter()
         try:
             run = restore_run(run_dir)
+            same = trained.get(_training_identity(run.cfg))
+            if same is not None and same[1] >= run.step:  # a copy, trained no further: no rollouts for it
+                skipped.append(_repeated(run_dir, run.step, *same))
+                log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
+                progress.update(task, advance=1)
+                continue
             try:
                 frame = evaluate_run(run, args.episodes, args.seed)
             except Exception as err:
@@ -452,6 +459,7 @@ def evaluate_runs(
             continue
         frames.append(frame)
         evaluated.append((run_dir, run.cfg, run.step))
+        trained[_training_identity(run.cfg)] = (run_dir, run.step)
         key = (run.cfg.env.name, method_name(run.cfg), run.cfg.seed)
         first_env = env_cfgs.setdefault(run.cfg.env.name, run.cfg.env)
         if run.cfg.env != first_env:
@@ -548,13 +556,28 @@ def _telling_keys(keys: list[str], flats: list[dict]) -> list[str]:
     return sorted(chosen)
 
 
+def _training_identity(cfg: TrainConfig) -> tuple:
+    """What makes two runs the same training (so the same method label, `method_labels`): env and its
+    options, method, the keys that tell configs apart (`_training_keys`) and seed."""
+    keys = tuple(sorted((k, repr(v)) for k, v in _training_keys(cfg).items()))
+    return cfg.env.name, env_options(cfg.env), method_name(cfg), keys, cfg.seed
+
+
+def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:
+    return (
+        f"{run_dir}: the same config and seed as {other} (checkpoint {other_step}; this one's: {step}), "
+        "which is scored instead"
+    )
+
+
 def _drop_repeated_runs(
     evaluated: list[tuple[Path, TrainConfig, int]], labels: dict[Path, str], skipped: list[str]
 ) -> set[Path]:
     """The runs to score: of several with the same env and env options, method label and seed (the same
     training: a copy, or a run started twice), the one trained furthest (the first of them by path on a
-    tie); the others go to `skipped`. Two copies of one run would count as two seeds and narrow the CI with
-    the same episodes."""
+    tie); the others go to `skipped`. (A copy no further than one evaluated before it is skipped before its
+    rollouts, in `evaluate_runs`; this drops the earlier ones that a later copy outdid.) Two copies of one
+    run would count as two seeds and narrow the CI with the same episodes."""
     training = lambda run_dir, cfg: (cfg.env.name, env_options(cfg.env), labels[run_dir], cfg.seed)
     best: dict[tuple, tuple[Path, int]] = {}
     for run_dir, cfg, step in evaluated:
@@ -564,11 +587,7 @@ def _drop_repeated_runs(
     kept = {run_dir for run_dir, _ in best.values()}
     for run_dir, cfg, step in evaluated:
         if run_dir not in kept:
-            other, other_step = best[training(run_dir, cfg)]
-            skipped.append(
-                f"{run_dir}: the same config and seed as {other} (checkpoint {other_step}; this one's: "
-                f"{step}), which is scored instead"
-            )
+            skipped.append(_repeated(run_dir, step, *best[training(run_dir, cfg)]))
             log.warning("skipped %s", skipped[-1])
     return kept
 
