@@ -376,10 +376,12 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         # a baseline ignores the anneal and PGPE: the same training
         (Path("e"), dataclasses.replace(pd_run, seed=1, anneal=AnnealConfig("none"))),
         (Path("g"), dataclasses.replace(pd_run, pgpe=dataclasses.replace(base.pgpe, generations=2))),
-        # its own final evaluation's length: not what it trained either
+        # its own final evaluation's length, the PPO updates' split between reports: not what it trained
         (
             Path("h"),
-            dataclasses.replace(pd_run, seed=2, budget=dataclasses.replace(base.budget, eval_episodes=8)),
+            dataclasses.replace(
+                pd_run, seed=2, budget=dataclasses.replace(base.budget, eval_episodes=8, ppo_chunks=2)
+            ),
         ),
     ]
     labels = method_labels(runs)

@@ -162,3 +162,18 @@ def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_where_it_ca
         assert "failing: compiling ahead failed (boom)" in caplog.text
     ahead._thread.join(timeout=30)
     assert not ahead._thread.is_alive()  # closed: the thread ends once its phases are compiled
+
+
+def test_the_ppo_chunks_split_the_same_updates_bit_for_bit(tmp_path):
+    """budget.ppo_chunks only splits a section's PPO updates between progress reports (eval pools runs that
+    differ in it as seeds of one method): 1 chunk of 4 updates and 2 of 2 end in the same checkpoint."""
+    runs = []
+    for chunks in (1, 2):
+        cfg = tiny_config(lowlevel="pd")
+        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, ppo_chunks=chunks))
+        assert Trainer(cfg).chunk_sizes == [4 // chunks] * chunks
+        run_training(cfg, tmp_path / f"chunks{chunks}")
+        runs.append(checkpoint.restore_leaves(tmp_path / f"chunks{chunks}", 2))
+    assert runs[0].keys() == runs[1].keys()
+    for key in runs[0]:
+        np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=key)

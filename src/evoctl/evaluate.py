@@ -177,15 +177,17 @@ def env_options(env_cfg: EnvConfig) -> str:
 # Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
 # differ only there share one compiled `evaluate` (`devices` only shards training).
 RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
-# Keys that change only a run's own final evaluation (summary.json), not what it trains: not a variant.
-EVAL_ONLY_KEYS = {"budget.eval_episodes"}
+# Budget keys that do not change what a run trains, so not a variant: the length of the run's own final
+# evaluation (summary.json), and how its PPO updates are split between progress reports (the same updates,
+# bit for bit: tests/test_evocontrol.py).
+UNTRAINED_BUDGET_KEYS = {"eval_episodes": BudgetConfig.eval_episodes, "ppo_chunks": BudgetConfig.ppo_chunks}
 
 
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
     """The Trainer for evaluating a run of `cfg`, shared (with its compiled `evaluate`) by all runs that
     differ only in their seed; and the abstract TrainState (`jax.eval_shape`) their checkpoints fill."""
     independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
-    budget = dataclasses.replace(cfg.budget, eval_episodes=BudgetConfig.eval_episodes)  # EVAL_ONLY_KEYS
+    budget = dataclasses.replace(cfg.budget, **UNTRAINED_BUDGET_KEYS)
     return _trainer_and_template(dataclasses.replace(cfg, budget=budget, **independent))
 
 
@@ -508,8 +510,8 @@ def evaluate_runs(
 
 def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     """The config keys, dotted, that can tell two runs of one method apart in the table: all but those that
-    do not change what a run trains (RUN_ONLY_FIELDS, EVAL_ONLY_KEYS), the env's (rows, not columns), the
-    anneal's (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
+    do not change what a run trains (RUN_ONLY_FIELDS, UNTRAINED_BUDGET_KEYS), the env's (rows, not columns),
+    the anneal's (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
     from evoctl.controllers import CONTROLLERS
 
     trains = CONTROLLERS[cfg.lowlevel.name].func.trainable  # a partial of the controller class
@@ -518,7 +520,9 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     return {
         k: v
         for k, v in keys.items()
-        if k not in RUN_ONLY_FIELDS and k not in EVAL_ONLY_KEYS and not k.startswith(unread)
+        if k not in RUN_ONLY_FIELDS
+        and k not in {f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS}
+        and not k.startswith(unread)
     }
 
 
