@@ -437,15 +437,20 @@ def evaluate_runs(
     env config of its first run (J_random's; runs that disagree are reported) and a line per skipped run."""
     frames, skipped, evaluated = [], [], []
     env_cfgs: dict[str, EnvConfig] = {}
-    trained: dict[tuple, tuple[Path, int]] = {}  # one training's evaluated run, for copies of it (below)
+    # One training counts once: per _training_identity, the run scored for it, the one trained furthest
+    # (the first by path on a tie; run_dirs are sorted). A copy trained no further than it is skipped
+    # before its rollouts; one that a later copy outdid is dropped at the end. Two copies of one run would
+    # count as two seeds and narrow the CI with the same episodes.
+    trained: dict[tuple, tuple[Path, int]] = {}
     task = progress.add_task("checkpoints", total=len(run_dirs), status="")
     for i, run_dir in enumerate(run_dirs, 1):
         progress.update(task, status=run_dir.name)
         t0 = time.perf_counter()
         try:
             run = restore_run(run_dir)
-            same = trained.get(_training_identity(run.cfg))
-            if same is not None and same[1] >= run.step:  # a copy, trained no further: no rollouts for it
+            identity = _training_identity(run.cfg)
+            same = trained.get(identity)
+            if same is not None and same[1] >= run.step:
                 skipped.append(_repeated(run_dir, run.step, *same))
                 log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
                 progress.update(task, advance=1)
@@ -461,7 +466,7 @@ def evaluate_runs(
             continue
         frames.append(frame)
         evaluated.append((run_dir, run.cfg, run.step))
-        trained[_training_identity(run.cfg)] = (run_dir, run.step)
+        trained[identity] = (run_dir, run.step)
         key = (run.cfg.env.name, method_name(run.cfg), run.cfg.seed)
         first_env = env_cfgs.setdefault(run.cfg.env.name, run.cfg.env)
         if run.cfg.env != first_env:
@@ -495,8 +500,12 @@ def evaluate_runs(
             run_dir,
         )
         progress.update(task, advance=1)
+    kept = {run_dir for run_dir, _ in trained.values()}
+    for run_dir, cfg, step in evaluated:
+        if run_dir not in kept:  # outdone by a copy trained further, evaluated after it
+            skipped.append(_repeated(run_dir, step, *trained[_training_identity(cfg)]))
+            log.warning("skipped %s", skipped[-1])
     labels = method_labels([(run_dir, cfg) for run_dir, cfg, _ in evaluated])
-    kept = _drop_repeated_runs(evaluated, labels, skipped)
     frames = [
         frame.assign(method=labels[run_dir])
         for frame, (run_dir, _, _) in zip(frames, evaluated, strict=True)
@@ -561,8 +570,8 @@ def _telling_keys(keys: list[str], flats: list[dict]) -> list[str]:
 
 
 def _training_identity(cfg: TrainConfig) -> tuple:
-    """What makes two runs the same training (so the same method label, `method_labels`): env and its
-    options, method, the keys that tell configs apart (`_training_keys`) and seed."""
+    """What makes two runs the same training: env and its options, method, the keys that tell configs
+    apart (`_training_keys`, so the same method label: `method_labels`) and seed."""
     keys = tuple(sorted((k, repr(v)) for k, v in _training_keys(cfg).items()))
     return cfg.env.name, env_options(cfg.env), method_name(cfg), keys, cfg.seed
 
@@ -572,28 +581,6 @@ def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:
         f"{run_dir}: the same config and seed as {other} (checkpoint {other_step}; this one's: {step}), "
         "which is scored instead"
     )
-
-
-def _drop_repeated_runs(
-    evaluated: list[tuple[Path, TrainConfig, int]], labels: dict[Path, str], skipped: list[str]
-) -> set[Path]:
-    """The runs to score: of several with the same env and env options, method label and seed (the same
-    training: a copy, or a run started twice), the one trained furthest (the first of them by path on a
-    tie); the others go to `skipped`. (A copy no further than one evaluated before it is skipped before its
-    rollouts, in `evaluate_runs`; this drops the earlier ones that a later copy outdid.) Two copies of one
-    run would count as two seeds and narrow the CI with the same episodes."""
-    training = lambda run_dir, cfg: (cfg.env.name, env_options(cfg.env), labels[run_dir], cfg.seed)
-    best: dict[tuple, tuple[Path, int]] = {}
-    for run_dir, cfg, step in evaluated:
-        key = training(run_dir, cfg)
-        if key not in best or step > best[key][1]:
-            best[key] = (run_dir, step)
-    kept = {run_dir for run_dir, _ in best.values()}
-    for run_dir, cfg, step in evaluated:
-        if run_dir not in kept:
-            skipped.append(_repeated(run_dir, step, *best[training(run_dir, cfg)]))
-            log.warning("skipped %s", skipped[-1])
-    return kept
 
 
 def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs) -> list[str]:
@@ -680,20 +667,17 @@ def main(argv: Sequence[str]) -> None:
             log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
         for ref in scores.reversed_references(references).itertuples():
             level = ref.best_baseline_return == ref.random_return
-            consequence = (
-                "R is undefined there (its scores are n/a)"
-                if level
-                else "no baseline beats random torques, so R is reversed there (a higher score is a lower "
-                "return); train the baselines longer, or"
-            )
             log.warning(
-                "%s: J_best = %.3f (%s) is %s J_random = %.3f: %s compare the returns (summary.csv)",
+                "%s: J_best = %.3f (%s) is %s J_random = %.3f: %s; compare the returns (summary.csv)",
                 ref.env,
                 ref.best_baseline_return,
                 ref.best_baseline_method or "reference",
                 "equal to" if level else "below",
                 ref.random_return,
-                consequence + (";" if level else ""),
+                "R is undefined there (its scores are n/a)"
+                if level
+                else "no baseline beats random torques, so R is reversed there (a higher score is a lower "
+                "return; train the baselines longer)",
             )
         summary = scores.compute_summary(method_returns, references)
         written = write_outputs(episodes, summary, args)
