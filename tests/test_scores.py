@@ -137,6 +137,27 @@ def test_a_table_whose_baselines_are_below_random_bolds_the_best_return_and_says
     assert not any(line.startswith("J_best < J_random") for line in lines)
 
 
+def test_a_best_baseline_not_told_apart_from_random_is_noted_under_the_table():
+    """J_best - J_random inside J_best's own CI: R's unit is unknown, every score's CI wider than the gap."""
+    episodes = make_episodes(
+        {
+            ("ant", "pd", 0): [1.0, 9.0],  # mean 5, CI half-width 1.96 * 4 = 7.84 > 5 - 0
+            ("ant", "mlp", 0): [4.0, 6.0],
+            ("hopper", "pd", 0): [9.0, 11.0],  # 10 ± 1.96: told apart from hopper's 0
+        }
+    )
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 0.0})
+    )
+    weak = scores.uncertain_references(summary)
+    assert weak["env"].tolist() == ["ant"]
+    np.testing.assert_allclose(weak[["gap", "half_width"]].iloc[0], [5.0, scores.Z_95 * 4.0])
+    table = scores.format_table(summary)
+    assert "J_best − J_random is inside J_best's own 95% CI on ant (5 against ± 7.84): the best" in table
+    assert "hopper (" not in table
+
+
 def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):
     method_returns = scores.compute_method_returns(episodes)
     first = scores.compute_summary(method_returns, scores.compute_references(method_returns, {"ant": 1.0}))

@@ -680,6 +680,14 @@ def main(argv: Sequence[str]) -> None:
                 "return; train the baselines longer)",
             )
         summary = scores.compute_summary(method_returns, references)
+        for weak in scores.uncertain_references(summary).itertuples():
+            log.warning(
+                "%s: J_best - J_random = %.3g is inside J_best's 95%% CI (± %.3g): R's scale is uncertain "
+                "there; evaluate more episodes or seeds",
+                weak.env,
+                weak.gap,
+                weak.half_width,
+            )
         written = write_outputs(episodes, summary, args)
         for line in problems + skipped:
             log.warning("not evaluated: %s", line)

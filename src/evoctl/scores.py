@@ -310,6 +310,18 @@ def reversed_references(references: pd.DataFrame) -> pd.DataFrame:
     return references[np.isfinite(best) & np.isfinite(random) & (best <= random)]
 
 
+def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per env (of `compute_summary`'s frame) where J_best's own 95% CI half-width is at least
+    |J_best - J_random| > 0: R's unit is then not known to better than 100%, and every score's CI is wider
+    than the gap it measures. Columns env, gap (J_best - J_random), half_width. Envs whose J_best came from a
+    reference CSV (its CI unknown here) are left out."""
+    best = summary[summary["method"] == summary["best_baseline_method"]].drop_duplicates("env")
+    gap = best["best_baseline_return"] - best["random_return"]
+    half_width = (best["return_ci_high"] - best["return_ci_low"]) / 2
+    weak = np.isfinite(gap) & (gap != 0) & (half_width >= gap.abs())
+    return pd.DataFrame({"env": best["env"], "gap": gap, "half_width": half_width})[weak].reset_index(drop=True)
+
+
 def _number(value: float) -> str:
     return f"{value:.3f}" if np.isfinite(value) else "n/a"
 
@@ -354,6 +366,7 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
     flipped = reversed_references(refs.reset_index())
     level = flipped["best_baseline_return"] == flipped["random_return"]
     reversed_envs, level_envs = flipped.loc[~level, "env"].tolist(), flipped.loc[level, "env"].tolist()
+    weak = uncertain_references(summary)
     lines += [
         "",
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
@@ -385,6 +398,17 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
                 "compare the returns (summary.csv).",
             ]
             if level_envs
+            else []
+        ),
+        *(
+            [
+                "",
+                "J_best − J_random is inside J_best's own 95% CI on "
+                + ", ".join(f"{w.env} ({w.gap:.3g} against ± {w.half_width:.3g})" for w in weak.itertuples())
+                + ": the best baseline is not told apart from random torques there, so R's scale is uncertain "
+                "and its scores are not comparable across envs; evaluate more episodes or seeds.",
+            ]
+            if not weak.empty
             else []
         ),
         "",
