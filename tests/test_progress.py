@@ -17,3 +17,11 @@ def test_eta_leaves_out_each_phases_first_chunk_and_is_rough_until_every_phase_i
     assert lines[0].endswith("ETA after compilation") and lines[1].endswith("ETA after compilation")
     assert lines[2].endswith("ETA ~6 s")  # 600 steps left at 100/s, PGPE not timed yet
     assert lines[3].endswith("ETA 3 s")  # 400 left at 300 steps / 2 s
+
+
+def test_a_first_chunk_compiled_ahead_is_timed(caplog):
+    caplog.set_level(logging.INFO, logger="evoctl.progress")
+    progress = ProgressReporter(1000, title="t", phases=("pgpe",))
+    progress.update(200, "pgpe", 0, 1.0, steps=200, seconds=2.0, compiled=True)  # no compilation in it
+    line = caplog.records[0].getMessage()
+    assert "(incl. compile)" not in line and line.endswith("ETA 8 s")  # 800 left at 100 steps/s

@@ -48,12 +48,20 @@ class ProgressReporter:
         return self._progress.__exit__(*exc)
 
     def update(
-        self, sim_steps: int, phase: str, section: int, value: float, steps: int, seconds: float
+        self,
+        sim_steps: int,
+        phase: str,
+        section: int,
+        value: float,
+        steps: int,
+        seconds: float,
+        compiled: bool = False,
     ) -> None:
         """After a chunk of `steps` simulator steps that took `seconds`. The ETA is the steps left at the
         mean rate of the chunks so far, leaving out each phase's first chunk of each size in this process
-        (it includes the compilation); marked "~" until every phase has a timed chunk."""
-        compiling = (phase, steps) not in self._compiled
+        (it includes the compilation) unless `compiled` says the phase was compiled before the chunk began
+        (ahead, on another thread); marked "~" until every phase has a timed chunk."""
+        compiling = (phase, steps) not in self._compiled and not compiled
         self._compiled.add((phase, steps))
         if not compiling:
             self._timed_phases.add(phase)

@@ -319,7 +319,8 @@ def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
     gap = best["best_baseline_return"] - best["random_return"]
     half_width = (best["return_ci_high"] - best["return_ci_low"]) / 2
     weak = np.isfinite(gap) & (gap != 0) & (half_width >= gap.abs())
-    return pd.DataFrame({"env": best["env"], "gap": gap, "half_width": half_width})[weak].reset_index(drop=True)
+    table = pd.DataFrame({"env": best["env"], "gap": gap, "half_width": half_width})
+    return table[weak].reset_index(drop=True)
 
 
 def _number(value: float) -> str:
@@ -405,8 +406,8 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
                 "",
                 "J_best − J_random is inside J_best's own 95% CI on "
                 + ", ".join(f"{w.env} ({w.gap:.3g} against ± {w.half_width:.3g})" for w in weak.itertuples())
-                + ": the best baseline is not told apart from random torques there, so R's scale is uncertain "
-                "and its scores are not comparable across envs; evaluate more episodes or seeds.",
+                + ": the best baseline is not told apart from random torques there, so R's scale is "
+                "uncertain and its scores are not comparable across envs; evaluate more episodes or seeds.",
             ]
             if not weak.empty
             else []

@@ -420,11 +420,13 @@ class _CompiledAhead:
     final evaluation after the last section). A daemon thread: a run that fails early exits without waiting
     for compilations nobody will use.
 
-    `add(name, lower, fallback)` -> a callable for the phase. lower: () -> a `jax.stages.Lowered`; fallback:
-    the jitted phase itself, called with the same (dynamic) arguments where compiling ahead failed or a call's
-    arguments are not laid out as the ones it was compiled for (the compiled call's argument check: a
-    TypeError or ValueError); either is logged as a warning. `close()` after the last `add`: the thread
-    ends when it has compiled them (a sweep's jobs can share one process).
+    `add(name, lower, fallback)` -> a callable for the phase; its `ready()` says whether the compiled phase
+    is there to call (compiled ahead without an error), so that a first call's time is all running.
+    lower: () -> a `jax.stages.Lowered`; fallback: the jitted phase itself, called with the same (dynamic)
+    arguments where compiling ahead failed or a call's arguments are not laid out as the ones it was
+    compiled for (the compiled call's argument check: a TypeError or ValueError); either is logged as a
+    warning. `close()` after the last `add`: the thread ends when it has compiled them (a sweep's jobs can
+    share one process).
     """
 
     def __init__(self):
@@ -462,6 +464,7 @@ class _CompiledAhead:
                 compiled = fallback
                 return fallback(*args)
 
+        call.ready = lambda: future.done() and future.exception() is None
         return call
 
     def close(self) -> None:
@@ -739,6 +742,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 t0 = time.perf_counter()
                 # pgpe_state in the layout it was compiled for (on a resume it is the restored one's)
                 pgpe_state = sharding.replicate(pgpe_state, trainer.mesh)
+                compiled = pgpe_phase.ready()
                 pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
                 jax.block_until_ready(pgpe_state)
                 dt = time.perf_counter() - t0
@@ -758,9 +762,8 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 }
                 rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
                 metrics_log.write(rows)
-                progress.update(
-                    counters["sim_steps"], "pgpe", section, rows[-1]["train/pgpe/mean_fitness"], sim, dt
-                )
+                fitness = rows[-1]["train/pgpe/mean_fitness"]
+                progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, compiled)
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
