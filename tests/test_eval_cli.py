@@ -126,6 +126,12 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     for name in ("scores.png", "curves.png"):
         png = (out / name).read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000, name
+    record = json.loads((out / "eval.json").read_text())  # the call's provenance
+    assert record["args"]["episodes"] == EPISODES and record["args"]["seed"] == 0
+    assert record["args"]["reference"] is None and not any("reference=" in line for line in table)
+    assert record["runs_scored"] == sorted(episodes["run_dir"].unique())
+    assert len(record["not_evaluated"]) == 5  # the broken/ runs and empty/ (test_bad_runs_...)
+    assert record["environment"]["packages"]["jax"] and "git_commit" in record["environment"]
 
 
 @pytest.mark.slow
@@ -252,6 +258,10 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
     alone = pd.read_csv(root / "out_d" / "summary.csv").set_index("method").loc["mlp"]
     together = pd.read_csv(root / "out_a" / "summary.csv").set_index("method").loc["mlp"]
     pd.testing.assert_series_equal(alone, together)
+    reference = root / "out_a" / "summary.csv"
+    table = (root / "out_d" / "table.md").read_text()
+    assert f"J_random and J_best are fixed by reference={reference}, not computed" in table
+    assert json.loads((root / "out_d" / "eval.json").read_text())["args"]["reference"] == str(reference)
 
 
 def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):

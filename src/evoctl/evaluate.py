@@ -43,7 +43,7 @@ from evoctl.config import (
 from evoctl.envs import EvoEnv, make_env
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.plots import plot_scores, plot_training_curves
-from evoctl.train import Trainer, TrainState, restore_train_state
+from evoctl.train import Trainer, TrainState, environment_info, restore_train_state
 
 log = logging.getLogger("evoctl.eval")
 
@@ -54,13 +54,21 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
   runs       run directories (config.yaml + checkpoints/) or sweep directories holding them; comma-separated,
              globs allowed (quote them), may be repeated
   episodes   evaluation episodes per checkpoint (positive int)
-  out        output directory: episodes.csv, summary.csv, table.md, scores.png
+  out        output directory: episodes.csv, summary.csv, table.md, scores.png, curves, eval.json
   seed       the evaluation seed: episode keys are split from it, the same for every run
   reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
              earlier summary.csv, to compare across sweeps
   overwrite  true to replace existing outputs in out
 """
-OUTPUT_FILES = ("episodes.csv", "summary.csv", "table.md", "scores.png", "curves.csv", "curves.png")
+OUTPUT_FILES = (
+    "episodes.csv",
+    "summary.csv",
+    "table.md",
+    "scores.png",
+    "curves.csv",
+    "curves.png",
+    "eval.json",  # the call's record: its arguments, the runs scored and skipped, versions and git commit
+)
 RANDOM_CACHE_FILE = "random_reference.csv"
 LOG_FILE = "eval.log"
 MAX_SEARCH_DEPTH = 8  # how deep below a runs= path to look for run directories
@@ -583,21 +591,34 @@ def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:
     )
 
 
-def write_outputs(episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs) -> list[str]:
-    """Writes OUTPUT_FILES into args.out; returns those written (curves.png needs a run's metrics.csv)."""
+def write_outputs(
+    episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs, not_evaluated: list[str]
+) -> list[str]:
+    """Writes OUTPUT_FILES into args.out; returns those written (curves.png needs a run's metrics.csv).
+    not_evaluated: a line per run found but not scored, for eval.json."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
-    (args.out / "table.md").write_text(scores.format_table(summary, title))
+    (args.out / "table.md").write_text(scores.format_table(summary, title, args.reference))
     plot_scores(summary, args.out / "scores.png")
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
     curves.to_csv(args.out / "curves.csv", index=False)
+    written = list(OUTPUT_FILES)
     if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either
         (args.out / "curves.png").unlink(missing_ok=True)
-        return [name for name in OUTPUT_FILES if name != "curves.png"]
-    plot_training_curves(curves, args.out / "curves.png")
-    return list(OUTPUT_FILES)
+        written.remove("curves.png")
+    else:
+        plot_training_curves(curves, args.out / "curves.png")
+    record = {
+        "args": {field.name: getattr(args, field.name) for field in dataclasses.fields(args)},
+        "runs_scored": sorted(episodes["run_dir"].astype(str).unique()),
+        "not_evaluated": not_evaluated,
+        "environment": environment_info(),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    checkpoint.write_json(args.out / "eval.json", record)
+    return written
 
 
 CURVE_METRICS = ("section", "sim_steps", "train/return")  # metrics.csv's numeric columns a curve reads
@@ -688,7 +709,7 @@ def main(argv: Sequence[str]) -> None:
                 weak.gap,
                 weak.half_width,
             )
-        written = write_outputs(episodes, summary, args)
+        written = write_outputs(episodes, summary, args, problems + skipped)
         for line in problems + skipped:
             log.warning("not evaluated: %s", line)
         log.info(

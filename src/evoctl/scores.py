@@ -335,10 +335,13 @@ def format_cell(score: float, low: float, high: float) -> str:
     return f"{score:.1f} ± {(high - low) / 2:.1f}"
 
 
-def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scores R") -> str:
+def format_table(
+    summary: pd.DataFrame, title: str = "Normalized evaluation scores R", reference: Path | None = None
+) -> str:
     """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
     the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
-    unless J_best <= J_random reverses R: a note under the table says so)."""
+    unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
+    J_random and J_best came from, named under the table."""
     methods = method_order(summary["method"])
     envs = sorted(summary["env"].unique())
     cells = summary.set_index(["env", "method"])
@@ -373,6 +376,11 @@ def format_table(summary: pd.DataFrame, title: str = "Normalized evaluation scor
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
         "seeds ± the 95% CI half-width (normal approximation).",
+        *(
+            ["", f"J_random and J_best are fixed by reference={reference}, not computed in this evaluation."]
+            if reference is not None
+            else []
+        ),
         *(
             [
                 "",
