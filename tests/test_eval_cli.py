@@ -327,8 +327,8 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
     found = [str(p.relative_to(tmp_path.resolve())) for p in runs]
     assert found == ["killed/early", "s1/a-seed0", "s1/a-seed1", "s2/deep/b-seed0", "single"]  # sorted, once
     nothing = (
-        "no evoctl run here (a run directory holds config.yaml and checkpoints/; a sweep directory holds "
-        "run directories)"
+        "no evoctl run here (a run directory holds config.yaml and checkpoints/ or versions.json; a sweep "
+        "directory holds run directories)"
     )
     assert problems == [
         f"{tmp_path / 'nothing'}: {nothing}",

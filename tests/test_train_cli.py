@@ -3,6 +3,7 @@
 import fcntl
 import json
 import os
+import shlex
 import shutil
 import socket
 import struct
@@ -152,15 +153,22 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
 
 
 @pytest.mark.slow
-def test_a_killed_multirun_relaunched_with_resume_auto_ends_with_two_complete_runs(tmp_path):
+def test_a_stopped_multirun_relaunched_with_resume_auto_ends_with_two_complete_runs(tmp_path):
     sweep = tmp_path / "sweep"
-    args = ["-m", *SMOKE, "lowlevel=pd", "seed=0,1", "resume=auto", f"hydra.sweep.dir={sweep}"]
-    killed = evoctl("train", *args, cwd=tmp_path, env_extra={"EVOCTL_FAULT_KILL_AFTER_SECTION": "1"})
-    assert killed.returncode == -9  # SIGKILL in seed 0's job, after its section 1; seed 1 never started
+    plain = ["-m", *SMOKE, "lowlevel=pd", "seed=0,1", f"hydra.sweep.dir={sweep}"]
+    fault = {"EVOCTL_FAULT_KILL_AFTER_SECTION": "1", "EVOCTL_FAULT_SIGNAL": "INT"}
+    stopped = evoctl("train", *plain, cwd=tmp_path, env_extra=fault)
+    assert stopped.returncode == 130  # Ctrl-C in seed 0's job, after its section 1; seed 1 never started
     assert checkpoint.complete_steps(sweep / "reacher1d-pd-seed0+budget=smoke") == [1]
     assert not (sweep / "reacher1d-pd-seed1+budget=smoke").exists()
+    # the message gives the sweep's command with resume=auto (a requeued job's, too: a SIGKILL says nothing)
+    hint = next(line for line in stopped.stderr.splitlines() if "relaunch it with resume=auto: " in line)
+    command = shlex.split(hint.split("relaunch it with resume=auto: ", 1)[1])
+    assert command[:2] == ["evoctl", "train"] and "after checkpoint 1" in hint
+    args = command[2:]
+    assert args == [*plain[:-1], "resume=auto", f"hydra.sweep.dir={sweep}"]
 
-    result = evoctl("train", *args, cwd=tmp_path)  # the same command again: seed 0 goes on, seed 1 starts
+    result = evoctl("train", *args, cwd=tmp_path)  # seed 0 goes on, seed 1 starts
     assert result.returncode == 0, result.stderr[-3000:]
     assert "resuming" in result.stderr + result.stdout
     runs = sorted(p.name for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -240,6 +248,19 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     assert len(refused.stderr.splitlines()) < 30  # Orbax's own report of it is hundreds of lines
 
     (run / "checkpoints" / "2").rename(tmp_path / "checkpoint-2-damaged")
+    # config.yaml edited since checkpoint 1: resuming with it would change the run midway
+    saved_config = (run / "config.yaml").read_text()
+    edited = OmegaConf.load(run / "config.yaml")
+    edited.ppo.learning_rate = 0.01
+    OmegaConf.save(edited, run / "config.yaml")
+    changed = evoctl("train", f"resume={run}", cwd=tmp_path)
+    assert changed.returncode != 0 and "Traceback" not in changed.stderr
+    assert (
+        f"{run / 'config.yaml'} is not the config checkpoint 1 was trained with "
+        "(ppo.learning_rate=0.01 (checkpoint: " in changed.stderr
+    )
+    assert checkpoint.complete_steps(run) == [1]  # nothing trained
+    (run / "config.yaml").write_text(saved_config)
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert checkpoint.complete_steps(run) == [1, 2] and (run / "summary.json").is_file()

@@ -73,7 +73,9 @@ def _train(argv: list[str]) -> None:
         try:
             run_training(train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir))
         except KeyboardInterrupt:
-            print(_interrupted(Path(HydraConfig.get().runtime.output_dir)), file=sys.stderr)
+            hydra_cfg = HydraConfig.get()
+            sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
+            print(_interrupted(Path(hydra_cfg.runtime.output_dir), argv, sweep_dir), file=sys.stderr)
             raise SystemExit(130) from None  # the shell's code for a SIGINT
 
     sys.argv = ["evoctl train", *argv]
@@ -176,13 +178,23 @@ def _check_group_choices(argv: list[str]) -> None:
                 )
 
 
-def _interrupted(run_dir: Path) -> str:
-    """Ctrl-C's one line instead of a traceback out of JAX: where the run can go on from."""
+def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -> str:
+    """Ctrl-C's one line instead of a traceback out of JAX: where the run can go on from. In a sweep
+    (`sweep_dir`), the sweep's command relaunched with resume=auto, which also runs the jobs not started."""
     from evoctl.checkpoint import latest_step
 
     step = latest_step(run_dir)
     done = "before its first checkpoint" if step is None else f"after checkpoint {step}"
-    return f"evoctl train: interrupted {done}; go on with: evoctl train resume={shlex.quote(str(run_dir))}"
+    if sweep_dir is None:
+        resume = shlex.quote(str(run_dir))
+        return f"evoctl train: interrupted {done}; go on with: evoctl train resume={resume}"
+    sweep = _hydra_quoted(sweep_dir) if re.search(r"[=,\s'\"]", sweep_dir) else sweep_dir
+    again = [a for a in argv if not a.lstrip("+").startswith(("resume=", "hydra.sweep.dir="))]
+    again += ["resume=auto", f"hydra.sweep.dir={sweep}"]
+    return (
+        f"evoctl train: interrupted {run_dir} {done}; to go on with the sweep (this job and the ones not "
+        f"run yet), relaunch it with resume=auto: evoctl train {shlex.join(again)}"
+    )
 
 
 _STARTED = time.time()

@@ -161,7 +161,8 @@ def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
             if not found:
                 problems.append(
                     f"{path}: no evoctl run here (a run directory holds {checkpoint.CONFIG_FILE} and "
-                    f"{checkpoint.CHECKPOINT_DIR}/; a sweep directory holds run directories)"
+                    f"{checkpoint.CHECKPOINT_DIR}/ or {checkpoint.VERSIONS_FILE}; a sweep directory holds "
+                    "run directories)"
                 )
             runs.update((run.resolve(), None) for run in found)
     return sorted(runs), problems

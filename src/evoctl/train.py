@@ -395,6 +395,24 @@ def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: 
         )
 
 
+def _check_checkpoint_config(cfg: TrainConfig, meta: dict, run_dir: Path, step: int) -> None:
+    """A resume continues with config.yaml only if it is the config checkpoint `step` was trained with (but
+    for `devices` and `resume`): an edited config.yaml would change the run midway, without a word."""
+    try:
+        trained = to_train_config(upgrade_saved_config(meta["config"]))
+    except Exception:  # a checkpoint without a readable config: config.yaml is all there is
+        return
+    ours, theirs = (to_dict(dataclasses.replace(c, resume=None, devices=None)) for c in (cfg, trained))
+    differ = _differing_keys(ours, theirs)
+    if differ:
+        differ = [d.replace("(saved: ", "(checkpoint: ") for d in differ]
+        raise SystemExit(
+            f"evoctl train: {run_dir / checkpoint.CONFIG_FILE} is not the config checkpoint {step} was "
+            f"trained with ({', '.join(differ)}); resuming would change the run midway. Put those values "
+            "back, or start a new run (another hydra.run.dir) with the new config"
+        )
+
+
 def _differing_keys(a: dict, b: dict, skip: set[str] = frozenset()) -> list[str]:
     """'key=ours (saved: theirs)' for each dotted key whose values differ, but those in `skip`."""
     ours, theirs = flat_keys(a), flat_keys(b)
@@ -634,6 +652,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
     if start:
         state, meta = _restore_or_explain(run_dir, start, state)
+        _check_checkpoint_config(cfg, meta, run_dir, start)
         counters = meta["counters"]
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
