@@ -25,3 +25,20 @@ def test_a_first_chunk_compiled_ahead_is_timed(caplog):
     progress.update(200, "pgpe", 0, 1.0, steps=200, seconds=2.0, compiled=True)  # no compilation in it
     line = caplog.records[0].getMessage()
     assert "(incl. compile)" not in line and line.endswith("ETA 8 s")  # 800 left at 100 steps/s
+
+
+def test_a_phase_says_whether_its_first_call_ran_it_compiled_ahead():
+    import jax
+    import jax.numpy as jnp
+
+    from evoctl.train import _CompiledAhead
+
+    double = jax.jit(lambda x: 2 * x)
+    x = jnp.ones(3)
+    ahead = _CompiledAhead()
+    ready = ahead.add("ready", lambda: double.lower(x), double)
+    failing = ahead.add("failing", lambda: double.lower(object()), double)  # lowering fails: the fallback
+    ahead.close()
+    ahead._thread.join()  # both compiled (or failed) before their first calls
+    assert float(ready(x)[0]) == 2.0 and ready.compiled_before_first_call()
+    assert float(failing(x)[0]) == 2.0 and not failing.compiled_before_first_call()

@@ -156,6 +156,11 @@ def test_a_best_baseline_not_told_apart_from_random_is_noted_under_the_table():
     table = scores.format_table(summary)
     assert "J_best − J_random is inside J_best's own 95% CI on ant (5 against ± 7.84): the best" in table
     assert "hopper (" not in table
+    # J_best from a reference whose pd is not this evaluation's pd: this pd's spread says nothing of it
+    fixed = pd.DataFrame({"env": ["ant"], "random_return": [0.0], "best_baseline_return": [5.5]})
+    fixed["best_baseline_method"] = "pd"
+    other = scores.compute_summary(method_returns, scores.compute_references(method_returns, {}, fixed))
+    assert scores.uncertain_references(other).empty
 
 
 def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):

@@ -166,7 +166,7 @@ def test_a_stopped_multirun_relaunched_with_resume_auto_ends_with_two_complete_r
     command = shlex.split(hint.split("relaunch it with resume=auto: ", 1)[1])
     assert command[:2] == ["evoctl", "train"] and "after checkpoint 1" in hint
     args = command[2:]
-    assert args == [*plain[:-1], "resume=auto", f"hydra.sweep.dir={sweep}"]
+    assert args == [*plain[:-1], "resume=auto", f"hydra.sweep.dir='{sweep.resolve()}'"]  # Hydra-quoted
 
     result = evoctl("train", *args, cwd=tmp_path)  # seed 0 goes on, seed 1 starts
     assert result.returncode == 0, result.stderr[-3000:]
@@ -249,17 +249,19 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
 
     (run / "checkpoints" / "2").rename(tmp_path / "checkpoint-2-damaged")
     # config.yaml edited since checkpoint 1: resuming with it would change the run midway
-    saved_config = (run / "config.yaml").read_text()
+    saved_config, versions = ((run / name).read_text() for name in ("config.yaml", "versions.json"))
     edited = OmegaConf.load(run / "config.yaml")
+    edited.ppo.hidden_sizes = [16, 16]  # a shape: its restore would fail, as if the checkpoint were damaged
     edited.ppo.learning_rate = 0.01
     OmegaConf.save(edited, run / "config.yaml")
     changed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert changed.returncode != 0 and "Traceback" not in changed.stderr
     assert (
-        f"{run / 'config.yaml'} is not the config checkpoint 1 was trained with "
-        "(ppo.learning_rate=0.01 (checkpoint: " in changed.stderr
+        f"{run / 'config.yaml'} is not the config checkpoint 1 was trained with (ppo.hidden_sizes=[16, 16] "
+        "(checkpoint: [32, 32]), ppo.learning_rate=0.01 (checkpoint: " in changed.stderr
     )
-    assert checkpoint.complete_steps(run) == [1]  # nothing trained
+    assert "does not restore" not in changed.stderr
+    assert checkpoint.complete_steps(run) == [1] and (run / "versions.json").read_text() == versions
     (run / "config.yaml").write_text(saved_config)
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
@@ -370,6 +372,16 @@ def test_a_sweep_over_another_key_gives_each_job_its_own_directory(tmp_path):
     again = evoctl("train", f"resume={sweep / runs[0]}", cwd=tmp_path, timeout=120)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "is complete (resume=" in again.stdout + again.stderr
+
+
+@pytest.mark.parametrize("value", ["/a b/c=d,e", "/x(y)[z]", "/ü", "/it's", "/end\\", "/a\\'b", "/q\"q"])
+def test_hydra_quoting_gives_back_any_directory_name(value):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from evoctl.cli import _hydra_quoted
+
+    override = OverridesParser.create().parse_override(f"hydra.sweep.dir={_hydra_quoted(value)}")
+    assert override.value() == value
 
 
 def test_resume_of_a_run_cannot_be_swept(tmp_path):

@@ -188,7 +188,7 @@ def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -
     if sweep_dir is None:
         resume = shlex.quote(str(run_dir))
         return f"evoctl train: interrupted {done}; go on with: evoctl train resume={resume}"
-    sweep = _hydra_quoted(sweep_dir) if re.search(r"[=,\s'\"]", sweep_dir) else sweep_dir
+    sweep = _hydra_quoted(str(Path(sweep_dir).resolve()))
     again = [a for a in argv if not a.lstrip("+").startswith(("resume=", "hydra.sweep.dir="))]
     again += ["resume=auto", f"hydra.sweep.dir={sweep}"]
     return (
@@ -263,9 +263,11 @@ def _resume_overrides(argv: list[str]) -> list[str]:
 
 
 def _hydra_quoted(value: str) -> str:
-    """`value` as a quoted string of Hydra's override grammar, which refuses "=", "," or spaces unquoted (in
-    quotes a backslash escapes only a quote)."""
-    return "'" + value.replace("'", "\\'") + "'"
+    """`value` as a quoted string of Hydra's override grammar, which refuses "=", ",", spaces, brackets and
+    more unquoted. In quotes a backslash escapes only a quote, so backslashes before a quote (or the closing
+    one) are doubled, then each quote escaped."""
+    doubled = re.sub(r"(\\+)(?='|$)", lambda m: m.group(1) * 2, value)
+    return "'" + doubled.replace("'", "\\'") + "'"
 
 
 def _envs(argv: list[str]) -> None:

@@ -613,6 +613,7 @@ def write_outputs(
         plot_training_curves(curves, args.out / "curves.png")
     record = {
         "args": {field.name: getattr(args, field.name) for field in dataclasses.fields(args)},
+        "cwd": str(Path.cwd()),  # where the relative paths of args are
         "runs_scored": sorted(episodes["run_dir"].astype(str).unique()),
         "not_evaluated": not_evaluated,
         "environment": environment_info(),

@@ -314,8 +314,12 @@ def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
     """Per env (of `compute_summary`'s frame) where J_best's own 95% CI half-width is at least
     |J_best - J_random| > 0: R's unit is then not known to better than 100%, and every score's CI is wider
     than the gap it measures. Columns env, gap (J_best - J_random), half_width. Envs whose J_best came from a
-    reference CSV (its CI unknown here) are left out."""
-    best = summary[summary["method"] == summary["best_baseline_method"]].drop_duplicates("env")
+    reference CSV (its CI unknown here) are left out, unless this evaluation's row of its method has the same
+    mean return (the same runs and episodes)."""
+    own = (summary["method"] == summary["best_baseline_method"]) & (
+        summary["mean_return"] == summary["best_baseline_return"]
+    )
+    best = summary[own].drop_duplicates("env")
     gap = best["best_baseline_return"] - best["random_return"]
     half_width = (best["return_ci_high"] - best["return_ci_low"]) / 2
     weak = np.isfinite(gap) & (gap != 0) & (half_width >= gap.abs())

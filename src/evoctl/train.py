@@ -358,12 +358,14 @@ def restore_train_state(
     return state.replace(ppo=restored), meta
 
 
-def _restore_or_explain(run_dir: Path, step: int, template: TrainState) -> tuple[TrainState, dict]:
+def _restore_or_explain(
+    run_dir: Path, step: int, template: TrainState, meta: dict | None = None
+) -> tuple[TrainState, dict]:
     """restore_train_state, or a SystemExit naming the damaged checkpoint and the earlier ones to go
     back to (Orbax's own account of a corrupt file runs to thousands of lines)."""
     unmute = checkpoint.mute_read_failures()
     try:
-        state_and_meta = restore_train_state(run_dir, step, template)
+        state_and_meta = restore_train_state(run_dir, step, template, meta)
         unmute()
         return state_and_meta
     except Exception as err:  # left muted: the failed reads go on printing for a while, and the run ends
@@ -385,8 +387,7 @@ def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: 
     """resume=auto continues the run in its directory only if it is this config's run (but for `devices`,
     this machine's, and the `added` keys, which an older run could not have saved): else stops, naming the
     keys that differ."""
-    ours, theirs = (to_dict(dataclasses.replace(c, resume=None, devices=None)) for c in (cfg, saved))
-    differ = _differing_keys(ours, theirs, skip=added)
+    differ = _config_differences(cfg, saved, "saved", skip=added)
     if differ:
         raise SystemExit(
             f"evoctl train: resume=auto: {run_dir} holds a run of another config "
@@ -395,17 +396,30 @@ def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: 
         )
 
 
-def _check_checkpoint_config(cfg: TrainConfig, meta: dict, run_dir: Path, step: int) -> None:
-    """A resume continues with config.yaml only if it is the config checkpoint `step` was trained with (but
-    for `devices` and `resume`): an edited config.yaml would change the run midway, without a word."""
+def _checkpoint_meta(run_dir: Path, step: int) -> dict | None:
+    """Checkpoint `step`'s meta alone (a small JSON read), or None where it does not read: the state's
+    restore then says what is damaged."""
+    unmute = checkpoint.mute_read_failures()
+    try:
+        meta = checkpoint.restore(run_dir, step)[1]
+    except Exception:
+        return None
+    unmute()
+    return meta
+
+
+def _check_checkpoint_config(saved: TrainConfig, meta: dict, run_dir: Path, step: int) -> None:
+    """A resume continues with config.yaml (`saved`) only if it is the config checkpoint `step` was trained
+    with (but for `devices` and `resume`): an edited config.yaml would change the run midway, or fail its
+    restore as if the checkpoint were damaged. Checked before the run writes anything."""
     try:
         trained = to_train_config(upgrade_saved_config(meta["config"]))
-    except Exception:  # a checkpoint without a readable config: config.yaml is all there is
+    except Exception as err:  # config.yaml is then all there is
+        why = checkpoint.brief_error(err)
+        log.warning("checkpoint %d's own config does not build (%s): not compared", step, why)
         return
-    ours, theirs = (to_dict(dataclasses.replace(c, resume=None, devices=None)) for c in (cfg, trained))
-    differ = _differing_keys(ours, theirs)
+    differ = _config_differences(saved, trained, "checkpoint")
     if differ:
-        differ = [d.replace("(saved: ", "(checkpoint: ") for d in differ]
         raise SystemExit(
             f"evoctl train: {run_dir / checkpoint.CONFIG_FILE} is not the config checkpoint {step} was "
             f"trained with ({', '.join(differ)}); resuming would change the run midway. Put those values "
@@ -413,11 +427,15 @@ def _check_checkpoint_config(cfg: TrainConfig, meta: dict, run_dir: Path, step: 
         )
 
 
-def _differing_keys(a: dict, b: dict, skip: set[str] = frozenset()) -> list[str]:
-    """'key=ours (saved: theirs)' for each dotted key whose values differ, but those in `skip`."""
-    ours, theirs = flat_keys(a), flat_keys(b)
+def _config_differences(
+    cfg: TrainConfig, other: TrainConfig, label: str, skip: set[str] = frozenset()
+) -> list[str]:
+    """'key=ours (<label>: theirs)' for each dotted key whose values differ, but `resume`, `devices` (this
+    machine's) and those in `skip`."""
+    plain = lambda c: flat_keys(to_dict(dataclasses.replace(c, resume=None, devices=None)))
+    ours, theirs = plain(cfg), plain(other)
     return [
-        f"{key}={ours.get(key)!r} (saved: {theirs.get(key)!r})"
+        f"{key}={ours.get(key)!r} ({label}: {theirs.get(key)!r})"
         for key in sorted(set(ours) | set(theirs))
         if ours.get(key) != theirs.get(key) and key not in skip
     ]
@@ -438,8 +456,9 @@ class _CompiledAhead:
     final evaluation after the last section). A daemon thread: a run that fails early exits without waiting
     for compilations nobody will use.
 
-    `add(name, lower, fallback)` -> a callable for the phase; its `ready()` says whether the compiled phase
-    is there to call (compiled ahead without an error), so that a first call's time is all running.
+    `add(name, lower, fallback)` -> a callable for the phase; after its first call,
+    `compiled_before_first_call()` says whether that call ran the phase compiled ahead without waiting for
+    it (so that its time is all running), not a fallback that compiled it.
     lower: () -> a `jax.stages.Lowered`; fallback: the jitted phase itself, called with the same (dynamic)
     arguments where compiling ahead failed or a call's arguments are not laid out as the ones it was
     compiled for (the compiled call's argument check: a TypeError or ValueError); either is logged as a
@@ -464,10 +483,12 @@ class _CompiledAhead:
         future: concurrent.futures.Future = concurrent.futures.Future()
         self._jobs.put((lower, future))
         compiled = None
+        waited = True  # the first call found no compiled phase ready, or compiled one itself
 
         def call(*args):
-            nonlocal compiled
+            nonlocal compiled, waited
             if compiled is None:
+                waited = not future.done()
                 try:
                     compiled = future.result()
                 except Exception as err:
@@ -482,7 +503,7 @@ class _CompiledAhead:
                 compiled = fallback
                 return fallback(*args)
 
-        call.ready = lambda: future.done() and future.exception() is None
+        call.compiled_before_first_call = lambda: not waited and compiled is not fallback
         return call
 
     def close(self) -> None:
@@ -623,6 +644,9 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
         if start >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file():
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / checkpoint.SUMMARY_FILE).read_text())
+        meta = _checkpoint_meta(run_dir, start) if start else None
+        if meta is not None:
+            _check_checkpoint_config(saved, meta, run_dir, start)
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
         if not start:
             log.info("%s has no checkpoint yet: training it from the start, with its saved config", run_dir)
@@ -651,8 +675,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
     if start:
-        state, meta = _restore_or_explain(run_dir, start, state)
-        _check_checkpoint_config(cfg, meta, run_dir, start)
+        state, meta = _restore_or_explain(run_dir, start, state, meta)
         counters = meta["counters"]
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
@@ -761,7 +784,6 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 t0 = time.perf_counter()
                 # pgpe_state in the layout it was compiled for (on a resume it is the restored one's)
                 pgpe_state = sharding.replicate(pgpe_state, trainer.mesh)
-                compiled = pgpe_phase.ready()
                 pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
                 jax.block_until_ready(pgpe_state)
                 dt = time.perf_counter() - t0
@@ -782,7 +804,8 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
                 metrics_log.write(rows)
                 fitness = rows[-1]["train/pgpe/mean_fitness"]
-                progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, compiled)
+                ran_ahead = pgpe_phase.compiled_before_first_call()
+                progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
