@@ -374,7 +374,7 @@ def test_a_sweep_over_another_key_gives_each_job_its_own_directory(tmp_path):
     assert "is complete (resume=" in again.stdout + again.stderr
 
 
-@pytest.mark.parametrize("value", ["/a b/c=d,e", "/x(y)[z]", "/ü", "/it's", "/end\\", "/a\\'b", "/q\"q"])
+@pytest.mark.parametrize("value", ["/a b/c=d,e", "/x(y)[z]", "/ü", "/it's", "/end\\", "/a\\'b", '/q"q'])
 def test_hydra_quoting_gives_back_any_directory_name(value):
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
