@@ -18,6 +18,7 @@ from evoctl.envs import make_env
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
     UsageError,
+    env_labels,
     episode_keys,
     find_runs,
     make_random_rollout,
@@ -410,6 +411,21 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         columns=list(scores.EPISODE_COLUMNS),
     )
     assert scores.compute_method_returns(episodes)["n_seeds"].tolist() == [2]  # seeds, not directories
+
+
+def test_runs_on_one_env_with_other_options_are_rows_of_their_own():
+    """Another episode length or force threshold is another task: its own row and J_random, not pooled."""
+    short, long = EnvConfig("reacher1d", episode_sim_steps=500), EnvConfig("reacher1d")
+    safe = EnvConfig("safety_reacher", force_threshold=2.0)
+    labels = env_labels([long, short, long, safe, EnvConfig("safety_reacher"), EnvConfig("hopper")])
+    assert labels == {
+        long: "reacher1d{episode_sim_steps=1000}",
+        short: "reacher1d{episode_sim_steps=500}",
+        safe: "safety_reacher{force_threshold=2}",
+        EnvConfig("safety_reacher"): "safety_reacher{force_threshold=default}",
+        EnvConfig("hopper"): "hopper",  # one set of options: the plain name
+    }
+    assert env_labels([long, long]) == {long: "reacher1d"}
 
 
 def test_random_reference_is_a_random_torque_at_every_simulator_step():

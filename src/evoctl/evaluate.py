@@ -183,6 +183,23 @@ def env_options(env_cfg: EnvConfig) -> str:
     return json.dumps(env_cfg.overrides, sort_keys=True)
 
 
+def env_labels(env_cfgs: Sequence[EnvConfig]) -> dict[EnvConfig, str]:
+    """The table's row of each env config: its name, or, where runs on one env name differ in its options
+    (another task: `episode_sim_steps`, `force_threshold`...), the name and the options that tell them
+    apart, `reacher1d{episode_sim_steps=500}` (an unset option reads `default`), as method variants are."""
+    by_name: dict[str, list[EnvConfig]] = {}
+    for cfg in dict.fromkeys(env_cfgs):
+        by_name.setdefault(cfg.name, []).append(cfg)
+    labels = {}
+    for name, cfgs in by_name.items():
+        options = [cfg.overrides for cfg in cfgs]
+        keys = sorted({k for o in options for k in o if len({repr(p.get(k)) for p in options}) > 1})
+        for cfg, opts in zip(cfgs, options, strict=True):
+            told = ",".join(f"{k}={opts[k]:g}" if k in opts else f"{k}=default" for k in keys)
+            labels[cfg] = f"{name}{{{told}}}" if keys else name
+    return labels
+
+
 # Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
 # differ only there share one compiled `evaluate` (`devices` only shards training).
 RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
@@ -345,15 +362,15 @@ def compute_random_return(env_cfg: EnvConfig, seed: int, episodes: int) -> tuple
 
 
 def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) -> dict[str, float]:
-    """J_random per env, from out/random_reference.csv where env, options, seed and episodes match,
-    else computed and added to it."""
+    """J_random per env row (`env_labels`), from out/random_reference.csv where env, options, seed and
+    episodes match, else computed and added to it."""
     path = args.out / RANDOM_CACHE_FILE
     cache = scores.read_random_cache(path)
     references = {}
     task = progress.add_task("random reference", total=len(env_cfgs), status="")
     for name, env_cfg in sorted(env_cfgs.items()):
         options = env_options(env_cfg)
-        cached = scores.lookup_random(cache, name, options, args.seed, args.episodes)
+        cached = scores.lookup_random(cache, env_cfg.name, options, args.seed, args.episodes)
         if cached is not None:
             references[name] = cached
             log.info("random reference %s: J_random = %.4f (cached in %s)", name, cached, path)
@@ -364,7 +381,8 @@ def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) 
                 log.warning(
                     "random reference %s: %d of %d episodes went NaN, left out", name, bad, args.episodes
                 )
-            cache = scores.add_random(cache, name, options, args.seed, args.episodes, references[name])
+            entry = (env_cfg.name, options, args.seed, args.episodes, references[name])
+            cache = scores.add_random(cache, *entry)
             cache.to_csv(path, index=False)
             log.info(
                 "random reference %s: J_random = %.4f over %d episodes (%.1f s)",
@@ -442,10 +460,9 @@ def _check_out(args: EvalArgs) -> None:
 def evaluate_runs(
     run_dirs: list[Path], args: EvalArgs, progress
 ) -> tuple[pd.DataFrame, dict[str, EnvConfig], list[str]]:
-    """Restores and evaluates every run. Returns the episode rows of the evaluated ones, per env name the
-    env config of its first run (J_random's; runs that disagree are reported) and a line per skipped run."""
+    """Restores and evaluates every run. Returns the episode rows of the evaluated ones (`env`: the env's
+    row, `env_labels`), the env config of each row (J_random's) and a line per skipped run."""
     frames, skipped, evaluated = [], [], []
-    env_cfgs: dict[str, EnvConfig] = {}
     # One training counts once: per _training_identity, the run scored for it, the one trained furthest
     # (the first by path on a tie; run_dirs are sorted). A copy trained no further than it is skipped
     # before its rollouts; one that a later copy outdid is dropped at the end. Two copies of one run would
@@ -477,15 +494,6 @@ def evaluate_runs(
         evaluated.append((run_dir, run.cfg, run.step))
         trained[identity] = (run_dir, run.step)
         key = (run.cfg.env.name, method_name(run.cfg), run.cfg.seed)
-        first_env = env_cfgs.setdefault(run.cfg.env.name, run.cfg.env)
-        if run.cfg.env != first_env:
-            log.warning(
-                "%s: env options %s differ from %s of an earlier run on %s; J_random uses the earlier ones",
-                run_dir,
-                env_options(run.cfg.env),
-                env_options(first_env),
-                run.cfg.env.name,
-            )
         returns = frame["return"].to_numpy()
         finite = np.isfinite(returns)
         if not finite.all():
@@ -515,9 +523,11 @@ def evaluate_runs(
             skipped.append(_repeated(run_dir, step, *trained[_training_identity(cfg)]))
             log.warning("skipped %s", skipped[-1])
     labels = method_labels([(run_dir, cfg) for run_dir, cfg, _ in evaluated])
+    rows = env_labels([cfg.env for run_dir, cfg, _ in evaluated if run_dir in kept])
+    env_cfgs = {label: env_cfg for env_cfg, label in rows.items()}
     frames = [
-        frame.assign(method=labels[run_dir])
-        for frame, (run_dir, _, _) in zip(frames, evaluated, strict=True)
+        frame.assign(env=rows[cfg.env], method=labels[run_dir])
+        for frame, (run_dir, cfg, _) in zip(frames, evaluated, strict=True)
         if run_dir in kept
     ]
     episodes = (
