@@ -421,7 +421,7 @@ def test_runs_on_one_env_with_other_options_are_rows_of_their_own():
     assert labels == {
         long: "reacher1d{episode_sim_steps=1000}",
         short: "reacher1d{episode_sim_steps=500}",
-        safe: "safety_reacher{force_threshold=2}",
+        safe: "safety_reacher{force_threshold=2.0}",
         EnvConfig("safety_reacher"): "safety_reacher{force_threshold=default}",
         EnvConfig("hopper"): "hopper",  # one set of options: the plain name
     }

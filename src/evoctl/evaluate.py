@@ -195,7 +195,7 @@ def env_labels(env_cfgs: Sequence[EnvConfig]) -> dict[EnvConfig, str]:
         options = [cfg.overrides for cfg in cfgs]
         keys = sorted({k for o in options for k in o if len({repr(p.get(k)) for p in options}) > 1})
         for cfg, opts in zip(cfgs, options, strict=True):
-            told = ",".join(f"{k}={opts[k]:g}" if k in opts else f"{k}=default" for k in keys)
+            told = ",".join(f"{k}={opts[k]}" if k in opts else f"{k}=default" for k in keys)  # str: exact
             labels[cfg] = f"{name}{{{told}}}" if keys else name
     return labels
 
