@@ -14,7 +14,7 @@ from evoctl_cli import run_evoctl
 
 from evoctl import checkpoint, scores
 from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
-from evoctl.envs import make_env
+from evoctl.envs import make_env, make_options
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
     UsageError,
@@ -414,18 +414,24 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
 
 
 def test_runs_on_one_env_with_other_options_are_rows_of_their_own():
-    """Another episode length or force threshold is another task: its own row and J_random, not pooled."""
-    short, long = EnvConfig("reacher1d", episode_sim_steps=500), EnvConfig("reacher1d")
+    """Another episode length or force threshold is another task: its own row and J_random, not pooled.
+    A row names the options set away from the env's defaults, whatever else is evaluated with it."""
+    short, default = EnvConfig("reacher1d", episode_sim_steps=500), EnvConfig("reacher1d")
     safe = EnvConfig("safety_reacher", force_threshold=2.0)
-    labels = env_labels([long, short, long, safe, EnvConfig("safety_reacher"), EnvConfig("hopper")])
+    labels = env_labels([default, short, default, safe, EnvConfig("safety_reacher"), EnvConfig("hopper")])
     assert labels == {
-        long: "reacher1d{episode_sim_steps=1000}",
+        default: "reacher1d",
         short: "reacher1d{episode_sim_steps=500}",
         safe: "safety_reacher{force_threshold=2.0}",
-        EnvConfig("safety_reacher"): "safety_reacher{force_threshold=default}",
-        EnvConfig("hopper"): "hopper",  # one set of options: the plain name
+        EnvConfig("safety_reacher"): "safety_reacher",
+        EnvConfig("hopper"): "hopper",
     }
-    assert env_labels([long, long]) == {long: "reacher1d"}
+    assert env_labels([short]) == {short: "reacher1d{episode_sim_steps=500}"}  # alone: the same row
+    threshold = make_options("safety_reacher").force_threshold  # set to its default: the default's row
+    explicit = EnvConfig("safety_reacher", force_threshold=threshold)
+    assert env_labels([explicit]) == {explicit: "safety_reacher"}
+    close = [EnvConfig("reacher1d", kp=0.1234567), EnvConfig("reacher1d", kp=0.1234568)]
+    assert len(set(env_labels(close).values())) == 2  # exact, not rounded into one row
 
 
 def test_random_reference_is_a_random_torque_at_every_simulator_step():

@@ -40,7 +40,7 @@ from evoctl.config import (
     to_train_config,
     upgrade_saved_config,
 )
-from evoctl.envs import EvoEnv, make_env
+from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, environment_info, restore_train_state
@@ -184,19 +184,19 @@ def env_options(env_cfg: EnvConfig) -> str:
 
 
 def env_labels(env_cfgs: Sequence[EnvConfig]) -> dict[EnvConfig, str]:
-    """The table's row of each env config: its name, or, where runs on one env name differ in its options
-    (another task: `episode_sim_steps`, `force_threshold`...), the name and the options that tell them
-    apart, `reacher1d{episode_sim_steps=500}` (an unset option reads `default`), as method variants are."""
-    by_name: dict[str, list[EnvConfig]] = {}
-    for cfg in dict.fromkeys(env_cfgs):
-        by_name.setdefault(cfg.name, []).append(cfg)
+    """The table's row of each env config: its name, with the options it sets away from the env's defaults
+    (`evoctl envs`; another task: `reacher1d{episode_sim_steps=500}`), as method variants are named. A
+    config's row does not depend on the other runs evaluated, so a `reference=` CSV's rows match the same
+    task in another call, and an option set to its default is the default."""
     labels = {}
-    for name, cfgs in by_name.items():
-        options = [cfg.overrides for cfg in cfgs]
-        keys = sorted({k for o in options for k in o if len({repr(p.get(k)) for p in options}) > 1})
-        for cfg, opts in zip(cfgs, options, strict=True):
-            told = ",".join(f"{k}={opts[k]}" if k in opts else f"{k}=default" for k in keys)  # str: exact
-            labels[cfg] = f"{name}{{{told}}}" if keys else name
+    for cfg in dict.fromkeys(env_cfgs):
+        options, defaults = make_options(cfg.name, **cfg.overrides), make_options(cfg.name)
+        changed = [
+            f"{field.name}={getattr(options, field.name)}"  # str: exact
+            for field in dataclasses.fields(options)
+            if getattr(options, field.name) != getattr(defaults, field.name)
+        ]
+        labels[cfg] = f"{cfg.name}{{{','.join(changed)}}}" if changed else cfg.name
     return labels
 
 
