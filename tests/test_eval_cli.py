@@ -18,7 +18,7 @@ from evoctl.envs import make_env, make_options
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
     UsageError,
-    env_labels,
+    env_label,
     episode_keys,
     find_runs,
     make_random_rollout,
@@ -416,22 +416,14 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
 def test_runs_on_one_env_with_other_options_are_rows_of_their_own():
     """Another episode length or force threshold is another task: its own row and J_random, not pooled.
     A row names the options set away from the env's defaults, whatever else is evaluated with it."""
-    short, default = EnvConfig("reacher1d", episode_sim_steps=500), EnvConfig("reacher1d")
+    assert env_label(EnvConfig("reacher1d")) == "reacher1d"
+    assert env_label(EnvConfig("reacher1d", episode_sim_steps=500)) == "reacher1d{episode_sim_steps=500}"
     safe = EnvConfig("safety_reacher", force_threshold=2.0)
-    labels = env_labels([default, short, default, safe, EnvConfig("safety_reacher"), EnvConfig("hopper")])
-    assert labels == {
-        default: "reacher1d",
-        short: "reacher1d{episode_sim_steps=500}",
-        safe: "safety_reacher{force_threshold=2.0}",
-        EnvConfig("safety_reacher"): "safety_reacher",
-        EnvConfig("hopper"): "hopper",
-    }
-    assert env_labels([short]) == {short: "reacher1d{episode_sim_steps=500}"}  # alone: the same row
+    assert env_label(safe) == "safety_reacher{force_threshold=2.0}"
     threshold = make_options("safety_reacher").force_threshold  # set to its default: the default's row
-    explicit = EnvConfig("safety_reacher", force_threshold=threshold)
-    assert env_labels([explicit]) == {explicit: "safety_reacher"}
+    assert env_label(EnvConfig("safety_reacher", force_threshold=threshold)) == "safety_reacher"
     close = [EnvConfig("reacher1d", kp=0.1234567), EnvConfig("reacher1d", kp=0.1234568)]
-    assert len(set(env_labels(close).values())) == 2  # exact, not rounded into one row
+    assert env_label(close[0]) != env_label(close[1])  # exact, not rounded into one row
 
 
 def test_random_reference_is_a_random_torque_at_every_simulator_step():

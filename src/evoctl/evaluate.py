@@ -183,21 +183,18 @@ def env_options(env_cfg: EnvConfig) -> str:
     return json.dumps(env_cfg.overrides, sort_keys=True)
 
 
-def env_labels(env_cfgs: Sequence[EnvConfig]) -> dict[EnvConfig, str]:
-    """The table's row of each env config: its name, with the options it sets away from the env's defaults
-    (`evoctl envs`; another task: `reacher1d{episode_sim_steps=500}`), as method variants are named. A
-    config's row does not depend on the other runs evaluated, so a `reference=` CSV's rows match the same
-    task in another call, and an option set to its default is the default."""
-    labels = {}
-    for cfg in dict.fromkeys(env_cfgs):
-        options, defaults = make_options(cfg.name, **cfg.overrides), make_options(cfg.name)
-        changed = [
-            f"{field.name}={getattr(options, field.name)}"  # str: exact
-            for field in dataclasses.fields(options)
-            if getattr(options, field.name) != getattr(defaults, field.name)
-        ]
-        labels[cfg] = f"{cfg.name}{{{','.join(changed)}}}" if changed else cfg.name
-    return labels
+def env_label(cfg: EnvConfig) -> str:
+    """The table's row of an env config: its name, with the options it sets away from the env's defaults
+    (`evoctl envs`; another task: `reacher1d{episode_sim_steps=500}`), as method variants are named. It
+    does not depend on the other runs evaluated, so a `reference=` CSV's rows match the same task in another
+    call, and an option set to its default is the default."""
+    options, defaults = make_options(cfg.name, **cfg.overrides), make_options(cfg.name)
+    changed = [
+        f"{field.name}={getattr(options, field.name)}"  # str: exact
+        for field in dataclasses.fields(options)
+        if getattr(options, field.name) != getattr(defaults, field.name)
+    ]
+    return f"{cfg.name}{{{','.join(changed)}}}" if changed else cfg.name
 
 
 # Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
@@ -362,7 +359,7 @@ def compute_random_return(env_cfg: EnvConfig, seed: int, episodes: int) -> tuple
 
 
 def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) -> dict[str, float]:
-    """J_random per env row (`env_labels`), from out/random_reference.csv where env, options, seed and
+    """J_random per env row (`env_label`), from out/random_reference.csv where env, options, seed and
     episodes match, else computed and added to it."""
     path = args.out / RANDOM_CACHE_FILE
     cache = scores.read_random_cache(path)
@@ -461,7 +458,7 @@ def evaluate_runs(
     run_dirs: list[Path], args: EvalArgs, progress
 ) -> tuple[pd.DataFrame, dict[str, EnvConfig], list[str]]:
     """Restores and evaluates every run. Returns the episode rows of the evaluated ones (`env`: the env's
-    row, `env_labels`), the env config of each row (J_random's) and a line per skipped run."""
+    row, `env_label`), the env config of each row (J_random's) and a line per skipped run."""
     frames, skipped, evaluated = [], [], []
     # One training counts once: per _training_identity, the run scored for it, the one trained furthest
     # (the first by path on a tie; run_dirs are sorted). A copy trained no further than it is skipped
@@ -493,7 +490,7 @@ def evaluate_runs(
         frames.append(frame)
         evaluated.append((run_dir, run.cfg, run.step))
         trained[identity] = (run_dir, run.step)
-        key = (run.cfg.env.name, method_name(run.cfg), run.cfg.seed)
+        key = (env_label(run.cfg.env), method_name(run.cfg), run.cfg.seed)
         returns = frame["return"].to_numpy()
         finite = np.isfinite(returns)
         if not finite.all():
@@ -523,10 +520,9 @@ def evaluate_runs(
             skipped.append(_repeated(run_dir, step, *trained[_training_identity(cfg)]))
             log.warning("skipped %s", skipped[-1])
     labels = method_labels([(run_dir, cfg) for run_dir, cfg, _ in evaluated])
-    rows = env_labels([cfg.env for run_dir, cfg, _ in evaluated if run_dir in kept])
-    env_cfgs = {label: env_cfg for env_cfg, label in rows.items()}
+    env_cfgs = {env_label(cfg.env): cfg.env for run_dir, cfg, _ in evaluated if run_dir in kept}
     frames = [
-        frame.assign(env=rows[cfg.env], method=labels[run_dir])
+        frame.assign(env=env_label(cfg.env), method=labels[run_dir])
         for frame, (run_dir, cfg, _) in zip(frames, evaluated, strict=True)
         if run_dir in kept
     ]
