@@ -378,8 +378,9 @@ def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) 
                 log.warning(
                     "random reference %s: %d of %d episodes went NaN, left out", name, bad, args.episodes
                 )
-            entry = (env_cfg.name, options, args.seed, args.episodes, references[name])
-            cache = scores.add_random(cache, *entry)
+            cache = scores.add_random(
+                cache, env_cfg.name, options, args.seed, args.episodes, references[name]
+            )
             cache.to_csv(path, index=False)
             log.info(
                 "random reference %s: J_random = %.4f over %d episodes (%.1f s)",
@@ -540,14 +541,9 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
 
     trains = CONTROLLERS[cfg.lowlevel.name].func.trainable  # a partial of the controller class
     unread = ("env.", "anneal.") + (() if trains else ("pgpe.",))
+    untrained = {*RUN_ONLY_FIELDS, *(f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS)}
     keys = flat_keys(to_dict(cfg))
-    return {
-        k: v
-        for k, v in keys.items()
-        if k not in RUN_ONLY_FIELDS
-        and k not in {f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS}
-        and not k.startswith(unread)
-    }
+    return {k: v for k, v in keys.items() if k not in untrained and not k.startswith(unread)}
 
 
 def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:

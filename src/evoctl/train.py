@@ -633,7 +633,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
     latest = checkpoint.latest_step(run_dir)
-    start = 0
+    start, meta = 0, None  # meta: that of the checkpoint resumed from, read before the run writes anything
     # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
     resuming = bool(cfg.resume) and (cfg.resume != AUTO_RESUME or latest is not None)
     if resuming:
