@@ -18,7 +18,9 @@ from evoctl.envs import make_env, make_options
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
     UsageError,
+    _training_identity,
     env_label,
+    env_options,
     episode_keys,
     find_runs,
     make_random_rollout,
@@ -424,6 +426,13 @@ def test_runs_on_one_env_with_other_options_are_rows_of_their_own():
     assert env_label(EnvConfig("safety_reacher", force_threshold=threshold)) == "safety_reacher"
     close = [EnvConfig("reacher1d", kp=0.1234567), EnvConfig("reacher1d", kp=0.1234568)]
     assert env_label(close[0]) != env_label(close[1])  # exact, not rounded into one row
+    # the random reference's cache and a training's identity tell tasks apart as the rows do
+    explicit = EnvConfig("safety_reacher", force_threshold=threshold)
+    assert env_options(explicit) == env_options(EnvConfig("safety_reacher")) == "{}"
+    assert env_options(safe) == '{"force_threshold": 2.0}'
+    same = [TrainConfig(env=env) for env in (explicit, EnvConfig("safety_reacher"))]
+    assert _training_identity(same[0]) == _training_identity(same[1])  # one training, scored once
+    assert _training_identity(TrainConfig(env=safe)) != _training_identity(same[1])
 
 
 def test_random_reference_is_a_random_torque_at_every_simulator_step():

@@ -263,6 +263,30 @@ def test_table_has_envs_as_rows_methods_as_columns_and_the_best_in_bold(episodes
     assert not any("violations" in line for line in lines)  # no safety task: no violations table
 
 
+def test_rows_and_columns_read_in_order_with_numbers_compared_as_numbers():
+    """`=500` before `=1000`, as a reader expects (a string sort puts 1000 first): summary.csv, table.md."""
+    envs = ["reacher1d{episode_sim_steps=1000}", "reacher1d", "reacher1d{episode_sim_steps=500}", "ant"]
+    assert scores.env_order(envs) == [envs[3], envs[1], envs[2], envs[0]]
+    methods = ["mlp{pgpe.pop_size=512}", "torque", "mlp{pgpe.pop_size=64}", "pd{kp=10}", "pd{kp=2.5}"]
+    assert scores.method_order(methods) == [methods[4], methods[3], methods[1], methods[2], methods[0]]
+    runs = {
+        (env, method, 0): [float(i), float(i) + 1.0] for i, env in enumerate(envs) for method in ("pd", "mlp")
+    }
+    method_returns = scores.compute_method_returns(make_episodes(runs))
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, dict.fromkeys(envs, -10.0))
+    )
+    assert summary["env"].tolist() == [e for e in scores.env_order(envs) for _ in range(2)]
+    assert summary["method"].tolist() == ["pd", "mlp"] * len(envs)
+    rows = [
+        line.split(" | ")[0][2:]
+        for line in scores.format_table(summary).splitlines()
+        if line.startswith("| ")
+    ]
+    order = scores.env_order(envs)
+    assert rows == ["Environment", *order, "Environment", *order]  # the scores, then the references
+
+
 def test_safety_violations_are_averaged_per_method_and_tabled_for_safety_tasks_only():
     episodes = make_episodes(
         {("safety_reacher", m, 0): [1.0, 2.0] for m in ("pd", "mlp")} | {("ant", "pd", 0): [3.0]}

@@ -23,6 +23,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -178,9 +179,21 @@ def method_name(cfg: TrainConfig) -> str:
     return f"{name}[{anneal.schedule}{detail}]"
 
 
+def _changed_options(cfg: EnvConfig) -> dict[str, Any]:
+    """The options `cfg` sets away from its env's registered defaults (an option set to its default is the
+    default), in field order."""
+    options, defaults = make_options(cfg.name, **cfg.overrides), make_options(cfg.name)
+    return {
+        field.name: getattr(options, field.name)
+        for field in dataclasses.fields(options)
+        if getattr(options, field.name) != getattr(defaults, field.name)
+    }
+
+
 def env_options(env_cfg: EnvConfig) -> str:
-    """The env's options as canonical JSON: part of the random reference's cache key."""
-    return json.dumps(env_cfg.overrides, sort_keys=True)
+    """The options set away from the env's defaults as canonical JSON: with the env's name, what tells tasks
+    apart, in the random reference's cache key and a training's identity (as `env_label` does the rows)."""
+    return json.dumps(_changed_options(env_cfg), sort_keys=True)
 
 
 def env_label(cfg: EnvConfig) -> str:
@@ -188,12 +201,7 @@ def env_label(cfg: EnvConfig) -> str:
     (`evoctl envs`; another task: `reacher1d{episode_sim_steps=500}`), as method variants are named. It
     does not depend on the other runs evaluated, so a `reference=` CSV's rows match the same task in another
     call, and an option set to its default is the default."""
-    options, defaults = make_options(cfg.name, **cfg.overrides), make_options(cfg.name)
-    changed = [
-        f"{field.name}={getattr(options, field.name)}"  # str: exact
-        for field in dataclasses.fields(options)
-        if getattr(options, field.name) != getattr(defaults, field.name)
-    ]
+    changed = [f"{name}={value}" for name, value in _changed_options(cfg).items()]  # str: exact
     return f"{cfg.name}{{{','.join(changed)}}}" if changed else cfg.name
 
 

@@ -46,7 +46,7 @@ def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
 def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
     """curves.png: one panel per env, the PPO training return of each method against simulator steps, the
     mean over its runs with the 95% CI as a band (`scores.compute_learning_curves`)."""
-    envs = sorted(curves["env"].unique())
+    envs = scores.env_order(curves["env"])
     methods = scores.method_order(curves["method"])
     cols = min(len(envs), 3)
     rows = -(-len(envs) // cols)
@@ -87,7 +87,7 @@ def plot_scores(summary: pd.DataFrame, path: Path) -> None:
     without a score on an env (no J_best there) is marked n/a. The legend sits right of the axes, so long
     variant labels (`mlp{pgpe.generations=2}`) take no room from the bars."""
     methods = scores.method_order(summary["method"])
-    envs = sorted(summary["env"].unique())
+    envs = scores.env_order(summary["env"])
     width = 0.8 / len(methods)
     fig, ax = _figure((max(6.0, 0.6 * len(envs) * len(methods) + 2.0), 4.5))
     for i, method in enumerate(methods):

@@ -12,6 +12,7 @@ No JAX here: `evaluate.py` produces the episodes, this module only does the arit
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -69,9 +70,25 @@ def is_evocontrol(method: str) -> bool:
     return method.startswith(EVOCONTROL_PREFIX)
 
 
+_NUMBER = re.compile(r"(\d+(?:\.\d+)?(?:e[-+]?\d+)?)")
+
+
+def natural_key(label: str) -> list:
+    """Sorts labels as they read: numbers compared as numbers, so `{episode_sim_steps=500}` comes before
+    `{episode_sim_steps=1000}` (split keeps text at even places and numbers at odd ones, so the lists
+    compare)."""
+    return [float(part) if i % 2 else part for i, part in enumerate(_NUMBER.split(label))]
+
+
+def env_order(envs) -> list[str]:
+    """The env rows in reading order (`natural_key`): an env, then its variants by their options' values."""
+    return sorted(set(envs), key=natural_key)
+
+
 def method_order(methods) -> list[str]:
-    """Baselines first, then EvoControl variants, each alphabetically (the column order of Table 3)."""
-    return sorted(set(methods), key=lambda m: (is_evocontrol(m), m))
+    """Baselines first, then EvoControl variants, each in reading order (`natural_key`; the column order of
+    Table 3)."""
+    return sorted(set(methods), key=lambda m: (is_evocontrol(m), natural_key(m)))
 
 
 def compute_ci(values, student: bool = False) -> tuple[float, float, float]:
@@ -215,8 +232,11 @@ def compute_summary(method_returns: pd.DataFrame, references: pd.DataFrame) -> p
     table["score_ci_high"] = np.fmax(*ends)
     table["score_ci_low"] = table["score_ci_low"].where(np.isfinite(ends[0]) & np.isfinite(ends[1]))
     table["score_ci_high"] = table["score_ci_high"].where(np.isfinite(ends[0]) & np.isfinite(ends[1]))
-    order = {m: i for i, m in enumerate(method_order(table["method"]))}
-    table = table.sort_values(["env", "method"], key=lambda c: c.map(order) if c.name == "method" else c)
+    order = {
+        "env": {e: i for i, e in enumerate(env_order(table["env"]))},
+        "method": {m: i for i, m in enumerate(method_order(table["method"]))},
+    }
+    table = table.sort_values(["env", "method"], key=lambda c: c.map(order[c.name]))
     return table[list(SUMMARY_COLUMNS)].reset_index(drop=True)
 
 
@@ -347,7 +367,7 @@ def format_table(
     unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
     J_random and J_best came from, named under the table."""
     methods = method_order(summary["method"])
-    envs = sorted(summary["env"].unique())
+    envs = env_order(summary["env"])
     cells = summary.set_index(["env", "method"])
     lines = [
         f"# {title}",
