@@ -284,6 +284,7 @@ def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):
         (["runs=a", "episodes=0"], "episodes=0: must be positive"),
         (["runs=a", "episodes=many"], "episodes='many': must be an integer"),
         (["runs=a", "seed=-1"], "seed=-1: must be >= 0"),
+        (["runs=a", "seed=4294967296"], "seed=4294967296: must be an integer in [0, 2**32)"),  # would alias 0
         (["runs=a", "overwrite=maybe"], "overwrite='maybe': must be true or false"),
         (["runs=a", "out="], "out= needs a value"),
         (["runs=a", "sweep"], "unknown argument 'sweep'"),

@@ -169,7 +169,8 @@ def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):
     path = tmp_path / "summary.csv"
     first.to_csv(path, index=False)
     fixed = scores.read_reference(path)  # an earlier summary.csv is a valid reference
-    assert list(fixed["env"]) == ["ant"]  # hopper had no J_random there: no reference for it
+    assert list(fixed["env"]) == ["ant", "hopper"]
+    assert fixed["random_return"].isna().tolist() == [False, True]  # hopper had no J_random there
     only_ant = episodes[(episodes["env"] == "ant") & (episodes["method"] != "torque")]
     returns_ant = scores.compute_method_returns(only_ant)
     again = scores.compute_summary(returns_ant, scores.compute_references(returns_ant, {}, fixed))
@@ -199,6 +200,8 @@ def test_fixed_reference_without_an_env_gives_nan(episodes):
         ("env,random_return\nant,1\n", "missing column(s) best_baseline_return"),
         ("env,random_return,best_baseline_return\nant,1,abc\n", "best_baseline_return has a non-numeric"),
         ("env,random_return,best_baseline_return\nant,1,2\nant,1,3\n", "ant have more than one reference"),
+        ("env,random_return,best_baseline_return\nant,inf,-100\n", "random_return is not finite for ant"),
+        ("env,random_return,best_baseline_return\nant,1,-inf\n", "best_baseline_return is not finite for"),
     ],
 )
 def test_bad_reference_csv_is_a_clear_error(tmp_path, content, message):
@@ -207,6 +210,17 @@ def test_bad_reference_csv_is_a_clear_error(tmp_path, content, message):
     with pytest.raises(ValueError) as err:
         scores.read_reference(path)
     assert message in str(err.value)
+
+
+def test_a_reference_row_with_an_empty_value_is_kept_as_nan_unless_the_env_has_a_full_row(tmp_path):
+    """A summary.csv row of an env without a baseline: the env is there, with no J_best (eval says which is
+    missing, not that the env has no row); a full row of the same env wins over it."""
+    path = tmp_path / "ref.csv"
+    path.write_text("env,random_return,best_baseline_return\nant,-300,\nhopper,1,\nhopper,1,5\n")
+    fixed = scores.read_reference(path).set_index("env")
+    assert sorted(fixed.index) == ["ant", "hopper"]
+    assert fixed.loc["ant", "random_return"] == -300 and math.isnan(fixed.loc["ant", "best_baseline_return"])
+    assert fixed.loc["hopper", "best_baseline_return"] == 5
 
 
 def test_reference_without_a_method_column_names_itself(tmp_path):

@@ -74,7 +74,8 @@ def test_batch_sizes_the_device_count_does_not_divide_are_named():
     assert smoke_config(devices=8).devices == 8  # a saved 8-device config still loads on this 1-device host
 
 
-def test_the_cli_rejects_an_indivisible_device_count_before_any_work(tmp_path):
+def test_the_cli_rejects_more_devices_than_there_are_before_the_batches_they_would_split(tmp_path):
+    """devices=3 on a one-device machine: the count is what is wrong, not that 3 does not divide a batch."""
     result = subprocess.run(
         [sys.executable, "-m", "evoctl", "train", "budget=smoke", "env=reacher1d", "devices=3"],
         cwd=tmp_path,
@@ -84,8 +85,8 @@ def test_the_cli_rejects_an_indivisible_device_count_before_any_work(tmp_path):
         timeout=120,
     )
     assert result.returncode != 0
-    assert "ppo.num_envs=16 and pgpe.pop_size=4 must be divisible by the device count 3" in result.stderr
-    assert "Traceback" not in result.stderr
+    assert "devices=3, but this process has 1 local cpu device" in result.stderr
+    assert "divisible" not in result.stderr and "Traceback" not in result.stderr
 
 
 def test_all_devices_by_default_are_checked_against_the_batches_before_any_work(tmp_path):

@@ -76,7 +76,17 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
         (["seed.x=1"], "seed.x=1: seed is a value, not a group of keys"),
         (["foo=1"], "foo=1: no config key 'foo'; the config's keys: env, lowlevel, ppo, pgpe, anneal"),
         (["+foo.bar=1"], "+foo.bar=1: no config key 'foo.bar'; the config's keys: env, lowlevel"),
-        (["seed=-1"], "seed=-1: must be an integer >= 0"),
+        (["seed=-1"], "seed=-1: must be an integer in [0, 2**32)"),
+        # PRNGKey keeps 32 bits: seed 2**32 would train seed 0's run again under another name
+        (["seed=4294967296"], "seed=4294967296: must be an integer in [0, 2**32)"),
+        (["seed=99999999999999999999"], "must be an integer in [0, 2**32)"),  # was an OverflowError
+        (["ppo.learning_rate=inf"], "ppo.learning_rate=inf: must be a finite number"),  # passes "> 0"
+        (["env.kp=inf"], "env.kp=inf: must be a finite number"),
+        (
+            ["lowlevel=null"],
+            "lowlevel=null: lowlevel is needed (it cannot be null); the lowlevel options: mlp",
+        ),
+        (["++resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
     ],
 )
 def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message):
@@ -96,6 +106,10 @@ def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message
         (
             {"config.yaml": "defaults: []\n"},
             "not an evoctl run directory (a config.yaml without versions.json",
+        ),
+        (  # Orbax would list it as no checkpoint, train a section and fail at its save
+            {"config.yaml": "seed: 0\n", "versions.json": "{}", "checkpoints": "a file"},
+            "checkpoints is not a directory (move it aside to train here)",
         ),
         (  # a finished run whose checkpoints were left behind (gpu_results.sh's results.tgz)
             {"config.yaml": "seed: 0\n", "versions.json": "{}", "summary.json": "{}"},
@@ -229,6 +243,10 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     run = tmp_path / "run"
     done = evoctl("train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
+    log = (run / "train.log").read_text()
+    other = evoctl("train", *SMOKE, f"hydra.run.dir={run}", cwd=tmp_path, timeout=120)
+    assert other.returncode == 1 and f"{run} already holds a run's checkpoints" in other.stderr
+    assert (run / "train.log").read_text() == log  # a refused job leaves the run's log alone
     again = evoctl("train", f"resume={run}", cwd=tmp_path, timeout=120)
     assert again.returncode == 0
     assert f"{run} is complete (resume={run}): nothing to do" in again.stderr + again.stdout
@@ -270,6 +288,15 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     assert OmegaConf.load(run / ".hydra" / "overrides.yaml") == [*SMOKE, "lowlevel=pd"]
     assert OmegaConf.load(run / ".hydra" / "config.yaml").lowlevel.name == "pd"
 
+    # Orbax's own record of a save (not its data) damaged: one warning, not an ERROR each time it lists steps
+    (run / "checkpoints" / "2" / "_CHECKPOINT_METADATA").write_text("garbage")
+    (run / "summary.json").unlink()
+    noted = evoctl("train", f"resume={run}", cwd=tmp_path)
+    assert noted.returncode == 0 and (run / "summary.json").is_file()
+    notices = [line for line in noted.stderr.splitlines() if "_CHECKPOINT_METADATA" in line]
+    assert len(notices) == 1 and "is unreadable (Orbax's record of the save, not its data)" in notices[0]
+    assert "ERROR" not in noted.stderr
+
 
 @pytest.mark.slow
 def test_ctrl_c_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_over(tmp_path):
@@ -305,6 +332,16 @@ def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
     assert f"{run} is in use by pid 1234 on elsewhere" in refused.stderr
     assert not (run / "checkpoints").exists() and not (run / "config.yaml").exists()
     assert (run / ".hydra" / "overrides.yaml").read_text() == "- the running job's\n"  # its record kept
+    assert not (run / "train.log").exists()  # opened at its first line, which a refused job never logs
+
+
+@pytest.mark.parametrize("key", ["hydra.run.dir", "hydra.sweep.dir"])
+def test_an_output_directory_at_a_file_is_refused_in_one_line(tmp_path, key):
+    (tmp_path / "notes.txt").write_text("")
+    for value in (tmp_path / "notes.txt", tmp_path / "notes.txt" / "run"):
+        result = evoctl("train", *SMOKE, f"{key}={value}", cwd=tmp_path, timeout=120)
+        assert result.returncode == 1 and "Traceback" not in result.stderr
+        assert f"{tmp_path / 'notes.txt'} is a file, not a directory" in result.stderr
 
 
 def test_a_resume_waits_for_a_lock_held_from_another_host(tmp_path):
@@ -427,3 +464,23 @@ def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
     )
     assert_each_phase_compiled_once(resumed)
     assert "resuming" in resumed.stderr + resumed.stdout
+
+
+def test_a_diverging_run_is_warned_of_and_its_summary_stays_strict_json(tmp_path):
+    """A learning rate of 1e30 passes every range check and turns PPO's losses into NaN: one warning naming
+    the section and phase, another at the end; summary.json has null where JSON has no NaN."""
+    run = tmp_path / "run"
+    result = evoctl(
+        "train", *SMOKE, "lowlevel=pd", "ppo.learning_rate=1e30", f"hydra.run.dir={run}", cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    output = result.stderr + result.stdout
+    assert output.count("training has diverged") == 1
+    assert "train/ppo/policy_loss, train/ppo/value_loss went non-finite in section 0's ppo phase" in output
+    assert "the final evaluation's return is nan" in output
+
+    def no_constants(name):
+        raise AssertionError(f"summary.json holds {name}, which is not JSON")
+
+    summary = json.loads((run / "summary.json").read_text(), parse_constant=no_constants)
+    assert summary["eval/return"] is None and summary["eval/episodes"] == 4

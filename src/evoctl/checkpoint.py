@@ -11,6 +11,7 @@ from __future__ import annotations
 import gc
 import json
 import logging
+import math
 import re
 import sys
 import threading
@@ -47,8 +48,11 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
     """Raises ValueError unless `run_dir` is an evoctl run (its saved config) with, if `need_checkpoint`, at
     least one complete checkpoint."""
     run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"resume={run_dir}: a file, not a run directory")
     if not run_dir.is_dir():
         raise ValueError(f"resume={run_dir}: no such directory")
+    check_checkpoint_dir(run_dir, "resume")
     if not (run_dir / CONFIG_FILE).is_file():
         raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
     latest = latest_step(run_dir)
@@ -67,6 +71,14 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
             )
 
 
+def check_checkpoint_dir(run_dir: Path, what: str) -> None:
+    """Raises ValueError if the run's checkpoints/ is there but not a directory: Orbax would list it as empty
+    and fail at the first save, a section later."""
+    path = Path(run_dir) / CHECKPOINT_DIR
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what}={run_dir}: {path} is not a directory (move it aside to train here)")
+
+
 def _not_read_only_notice(record: logging.LogRecord) -> bool:
     """Orbax warns at every read-only manager, which is how evoctl lists and restores checkpoints."""
     message = record.getMessage()
@@ -74,6 +86,34 @@ def _not_read_only_notice(record: logging.LogRecord) -> bool:
 
 
 logging.getLogger("absl").addFilter(_not_read_only_notice)
+
+
+class _OnceAStepMetadataNotice(logging.Filter):
+    """Orbax re-reads a step's `_CHECKPOINT_METADATA` (its record of the save: time, step) each time it lists
+    the steps, and logs a missing or unparsable one every time, at ERROR for a damaged one, which reads as if
+    the run were lost. What evoctl restores is checked itself (`restore`), so such a notice comes once per
+    file, as a warning saying so."""
+
+    PATTERN = re.compile(r"^(Failed to json parse Metadata file|Metadata file does not exist): ([^\s,]+)")
+
+    def __init__(self):
+        super().__init__()
+        self.seen: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        match = self.PATTERN.match(record.getMessage())
+        if match is None:
+            return True
+        if match.group(2) in self.seen:
+            return False
+        self.seen.add(match.group(2))
+        what = "is unreadable" if match.group(1).startswith("Failed") else "is missing"
+        record.msg, record.args = f"{match.group(2)} {what} (Orbax's record of the save, not its data)", ()
+        record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
+logging.getLogger("absl").addFilter(_OnceAStepMetadataNotice())
 
 
 def _manager(run_dir: Path, read_only: bool = False) -> ocp.CheckpointManager:
@@ -244,8 +284,20 @@ def mute_read_failures() -> Callable[[], None]:
     return unmute
 
 
+def _strict(value: Any) -> Any:
+    """`value` with each non-finite float as None: JSON has no NaN or Infinity (json.dumps would write them,
+    and strict readers such as jq or JSON.parse refuse the file)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    return value
+
+
 def write_json(path: Path, data: dict) -> None:
-    """Atomic JSON write (temp file + rename)."""
+    """Atomic JSON write (temp file + rename), strict: a NaN or infinity is written as null."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+    tmp.write_text(json.dumps(_strict(data), indent=2, sort_keys=True, default=str, allow_nan=False))
     tmp.replace(path)

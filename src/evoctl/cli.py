@@ -7,6 +7,7 @@ place that sees a DictConfig: it turns it into the frozen `TrainConfig` before a
 from __future__ import annotations
 
 import difflib
+import logging
 import os
 import re
 import shlex
@@ -40,6 +41,7 @@ def _train(argv: list[str]) -> None:
 
     _check_top_level_keys(argv)
     _check_group_choices(argv)
+    _check_output_dirs(argv)
     argv = _resume_overrides(argv)
     register_schemas()
 
@@ -52,10 +54,14 @@ def _train(argv: list[str]) -> None:
         from evoctl.train import run_training
 
         enable_compilation_cache()
+        # "Unable to initialize backend 'tpu'" at INFO on every machine without one, before any refusal
+        logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
 
         from evoctl.sharding import make_mesh, make_train_mesh
 
         try:
+            if isinstance(cfg.get("devices"), int):  # first the count, then the batches it splits
+                make_mesh(cfg.devices)
             train_cfg = to_train_config(cfg)
             # more devices than this machine has, or batches its devices do not split: say so before any work.
             # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices);
@@ -153,10 +159,11 @@ _PLAIN_CHOICE = re.compile(r"[\w.-]+")
 
 def _check_group_choices(argv: list[str]) -> None:
     """`env=foo`: one line naming the group's options (and the nearest), where Hydra prints its whole search
-    path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) and `null`
-    are left to it. So is the whole command line when it has a flag other than -m (`--config-dir`, `-cp`,
-    `-cn`, `--help`, `--cfg`...) or extends the search path (`hydra.searchpath`): the options may not all be
-    in conf/. A search path set in a config file or by a plugin is not seen here."""
+    path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) are left to
+    it. `null` is refused too: every group is needed, and Hydra's own refusal is a traceback. The whole
+    command line is left to Hydra when it has a flag other than -m (`--config-dir`, `-cp`, `-cn`, `--help`,
+    `--cfg`...) or extends the search path (`hydra.searchpath`): the options may not all be in conf/. A
+    search path set in a config file or by a plugin is not seen here."""
     if any(
         (a.startswith("-") and a not in ("-m", "--multirun")) or a.lstrip("+").startswith("hydra.searchpath")
         for a in argv
@@ -169,13 +176,33 @@ def _check_group_choices(argv: list[str]) -> None:
         if not value or group not in choices:
             continue
         for option in (o.strip().removesuffix(".yaml") for o in value.split(",")):
-            if _PLAIN_CHOICE.fullmatch(option) and option not in (*choices[group], "null"):
+            if option == "null":
+                raise SystemExit(
+                    f"evoctl train: {arg}: {group} is needed (it cannot be null); the {group} options: "
+                    f"{', '.join(choices[group])}"
+                )
+            if _PLAIN_CHOICE.fullmatch(option) and option not in choices[group]:
                 near = difflib.get_close_matches(option, choices[group], n=1)
                 hint = f" (did you mean {near[0]}?)" if near else ""
                 raise SystemExit(
                     f"evoctl train: {arg}: no {group} {option!r}{hint}; the {group} options: "
                     f"{', '.join(choices[group])}"
                 )
+
+
+def _check_output_dirs(argv: list[str]) -> None:
+    """`hydra.run.dir=` or `hydra.sweep.dir=` at a file, or under one: one line, where Hydra's makedirs raises
+    out of its launcher. A value with an interpolation (`${now:...}`) is Hydra's to resolve."""
+    for arg in argv:
+        key, _, value = arg.lstrip("+").partition("=")
+        if key not in ("hydra.run.dir", "hydra.sweep.dir") or not value or "${" in value:
+            continue
+        if len(value) > 1 and value[0] == value[-1] and value[0] in "'\"":
+            value = value[1:-1]
+        path = Path(value)
+        blocked = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+        if blocked is not None:
+            raise SystemExit(f"evoctl train: {arg}: {blocked} is a file, not a directory; choose another dir")
 
 
 def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -> str:
@@ -230,7 +257,7 @@ def enable_compilation_cache() -> None:
 
 def _resume_overrides(argv: list[str]) -> list[str]:
     """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again."""
-    resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
+    resume = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
     if not resume or resume[-1] == "auto":  # auto: the run's own hydra.run.dir, resumed if it holds one
         return argv
     from evoctl.checkpoint import check_run_dir
@@ -257,7 +284,7 @@ def _resume_overrides(argv: list[str]) -> list[str]:
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
-    rest = [a for a in argv if not a.startswith("resume=")]
+    rest = [a for a in argv if not a.lstrip("+").startswith("resume=")]
     quoted = _hydra_quoted(str(run_dir))  # a sweep job's directory holds "=" (its overrides)
     return [*rest, f"resume={quoted}", f"hydra.run.dir={quoted}"]
 

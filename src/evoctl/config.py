@@ -24,6 +24,7 @@ from evoctl.envs import SUBSTEPS, make_options
 from evoctl.sharding import batch_sizes, check_devices, check_divisible
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
+SEED_LIMIT = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits (without x64): seed and seed + 2**32 alias
 AUTO_RESUME = "auto"  # resume=auto: continue the job's own directory's run, if it holds one
 
 
@@ -132,8 +133,8 @@ class TrainConfig:
     def __post_init__(self):
         # The count against this machine's devices is checked when the mesh is built (`sharding.make_mesh`):
         # a saved config must still load on a machine with fewer devices.
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed={self.seed!r}: must be an integer >= 0")
+        check_seed(self.seed)
+        _check_finite(self)
         check_devices(self.devices)
         # resume=<run_dir> trains the saved config: train.py checks its batches, not these
         if self.devices is not None and self.resume in (None, AUTO_RESUME):
@@ -145,6 +146,23 @@ class TrainConfig:
         (the paper's 1M / 8 / 10240 = 12.2 gives 12), at least one."""
         ppo_steps = self.budget.hl_steps * (SUBSTEPS / substeps) / self.budget.sections
         return max(1, round(ppo_steps / self.ppo.batch_size))
+
+
+def check_seed(seed: Any, key: str = "seed") -> None:
+    """A training or evaluation seed: an int in [0, 2**32), which jax.random.PRNGKey takes whole."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"{key}={seed!r}: must be an integer in [0, 2**32)")
+
+
+def _check_finite(config: Any, prefix: str = "") -> None:
+    """Every float of the config (and of its groups) finite: the range checks let `inf` through
+    (`ppo.learning_rate=inf` is > 0), and it turns training into NaNs without an error."""
+    for field in dataclasses.fields(config):
+        value, key = getattr(config, field.name), f"{prefix}{field.name}"
+        if dataclasses.is_dataclass(value):
+            _check_finite(value, f"{key}.")
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{key}={value!r}: must be a finite number")
 
 
 def _mirror(cls: type, name: str | None = None) -> type:

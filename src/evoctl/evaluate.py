@@ -36,6 +36,7 @@ from evoctl.config import (
     BudgetConfig,
     EnvConfig,
     TrainConfig,
+    check_seed,
     flat_keys,
     to_dict,
     to_train_config,
@@ -124,6 +125,10 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
             values[key] = _parse_int(key, value, 1)
         elif key == "seed":
             values[key] = _parse_int(key, value, 0)
+            try:
+                check_seed(values[key])
+            except ValueError as err:
+                raise UsageError(str(err)) from None
         elif key == "overwrite":
             values[key] = _parse_bool(key, value)
         elif not value:
@@ -695,6 +700,15 @@ def main(argv: Sequence[str]) -> None:
                 log.warning(
                     "reference=%s has no row for %s: their scores are n/a", args.reference, ", ".join(missing)
                 )
+            for row in fixed[fixed["env"].isin(episodes["env"])].itertuples():
+                empty = [c for c in ("random_return", "best_baseline_return") if math.isnan(getattr(row, c))]
+                if empty:
+                    log.warning(
+                        "reference=%s: the row of %s has no %s: its scores are n/a",
+                        args.reference,
+                        row.env,
+                        " or ".join(empty),
+                    )
         references = scores.compute_references(method_returns, random, fixed)
         for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
             log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
@@ -704,7 +718,7 @@ def main(argv: Sequence[str]) -> None:
                 "%s: J_best = %.3f (%s) is %s J_random = %.3f: %s; compare the returns (summary.csv)",
                 ref.env,
                 ref.best_baseline_return,
-                ref.best_baseline_method or "reference",
+                (ref.best_baseline_method or "reference").strip("()"),  # REFERENCE_METHOD has its own
                 "equal to" if level else "below",
                 ref.random_return,
                 "R is undefined there (its scores are n/a)"
@@ -725,10 +739,13 @@ def main(argv: Sequence[str]) -> None:
         for line in problems + skipped:
             log.warning("not evaluated: %s", line)
         log.info(
-            "%d of %d run(s) evaluated%s; wrote %s to %s",
+            "%d of %d run(s) evaluated%s%s; wrote %s to %s",
             len(run_dirs) - len(skipped),
             len(run_dirs),
             f", {len(skipped)} skipped" if skipped else "",
+            f"; {len(problems)} runs= entr{'ies' if len(problems) > 1 else 'y'} without a run"
+            if problems
+            else "",
             ", ".join(written),
             args.out,
         )

@@ -243,8 +243,9 @@ def compute_summary(method_returns: pd.DataFrame, references: pd.DataFrame) -> p
 def read_reference(path: Path) -> pd.DataFrame:
     """A `reference=` CSV: env, random_return, best_baseline_return (best_baseline_method optional).
 
-    Any earlier summary.csv qualifies (its rows of one env share these values); rows with an empty value
-    are left out. Raises ValueError naming the missing columns, a non-numeric value or an env given two
+    Any earlier summary.csv qualifies (its rows of one env share these values). A row with an empty value
+    (an env without a baseline there) gives that env NaN (its scores n/a), unless the env also has a full
+    row. Raises ValueError naming the missing columns, a non-numeric or infinite value or an env given two
     different references.
     """
     path = Path(path)
@@ -263,12 +264,20 @@ def read_reference(path: Path) -> pd.DataFrame:
         table[column] = pd.to_numeric(raw[column], errors="coerce")
         if (table[column].isna() & raw[column].notna()).any():
             raise ValueError(f"reference={path}: column {column} has a non-numeric value")
+        infinite = table.loc[np.isinf(table[column]), "env"]
+        if not infinite.empty:
+            raise ValueError(
+                f"reference={path}: column {column} is not finite for {', '.join(sorted(set(infinite)))}"
+            )
     if "best_baseline_method" in raw.columns:
         table["best_baseline_method"] = raw["best_baseline_method"].fillna("").astype(str)
     else:
         table["best_baseline_method"] = REFERENCE_METHOD
-    # an empty value (a summary row of an env without a baseline) is no reference for that env
-    table = table.dropna(subset=["random_return", "best_baseline_return"]).drop_duplicates()
+    # An empty value (a summary row of an env without a baseline) is no reference for that env: such a row is
+    # kept, as NaN (its scores n/a, and eval says which value was missing), unless the env has a full row.
+    table = table.drop_duplicates()
+    empty = table[["random_return", "best_baseline_return"]].isna().any(axis=1)
+    table = table[~empty | ~table["env"].isin(table.loc[~empty, "env"])]
     clashes = sorted(table.loc[table["env"].duplicated(), "env"].unique())
     if clashes:
         raise ValueError(f"reference={path}: env(s) {', '.join(clashes)} have more than one reference")

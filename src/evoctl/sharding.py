@@ -76,9 +76,8 @@ def check_divisible(count: int, sizes: dict[str, int]) -> None:
     bad = [f"{name}={size}" for name, size in sizes.items() if size % count]
     if bad:
         raise ValueError(
-            f"{' and '.join(bad)} must be divisible by the device count {count} (devices=; unset: "
-            "every local device), "
-            "which splits them into equal shards"
+            f"{' and '.join(bad)} must be divisible by the device count {count} (devices=, or every local "
+            "device when unset), which splits them into equal shards"
         )
 
 

@@ -297,6 +297,15 @@ def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dic
     ]
 
 
+# Metrics that are finite for as long as training is sound: the losses of every PPO update and PGPE's centre
+DIVERGENCE_KEYS = ("train/ppo/policy_loss", "train/ppo/value_loss", "train/pgpe/center_norm")
+
+
+def _diverged(rows: list[dict]) -> list[str]:
+    """The DIVERGENCE_KEYS that are not finite in some of these metrics.csv rows."""
+    return [k for k in DIVERGENCE_KEYS if any(k in row and not np.isfinite(row[k]) for row in rows)]
+
+
 FAULT_ENV, FAULT_SIGNAL_ENV = "EVOCTL_FAULT_KILL_AFTER_SECTION", "EVOCTL_FAULT_SIGNAL"
 
 
@@ -632,6 +641,10 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
+    try:
+        checkpoint.check_checkpoint_dir(run_dir, "resume" if cfg.resume else "hydra.run.dir")
+    except ValueError as err:
+        raise SystemExit(f"evoctl train: {err}") from None
     latest = checkpoint.latest_step(run_dir)
     start, meta = 0, None  # meta: that of the checkpoint resumed from, read before the run writes anything
     # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
@@ -733,6 +746,20 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
         if trainer.trainable
         else "",
     )
+    diverged = False  # warned of once
+
+    def check_diverged(rows: list[dict], phase: str, section: int) -> None:
+        nonlocal diverged
+        if not diverged and (keys := _diverged(rows)):
+            diverged = True
+            log.warning(
+                "training has diverged: %s went non-finite in section %d's %s phase (a learning rate or "
+                "pgpe.init_stdev too large?); the run goes on, and metrics.csv shows from where",
+                ", ".join(keys),
+                section,
+                phase,
+            )
+
     with progress:
         for section in range(start, sections):
             alpha_ppo = trainer.alpha(section / sections)
@@ -774,6 +801,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                     },
                 )
                 metrics_log.write(rows)
+                check_diverged(rows, "ppo", section)
                 returns = [r["train/return"] for r in rows if np.isfinite(r["train/return"])]
                 chunk_return = float(np.mean(returns)) if returns else float("nan")
                 progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
@@ -803,6 +831,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 }
                 rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
                 metrics_log.write(rows)
+                check_diverged(rows, "pgpe", section)
                 fitness = rows[-1]["train/pgpe/mean_fitness"]
                 ran_ahead = pgpe_phase.compiled_before_first_call()
                 progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
@@ -848,6 +877,12 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
         )
         # last: resume=auto reads it as "complete"
         checkpoint.write_json(run_dir / checkpoint.SUMMARY_FILE, summary)
+    if not np.isfinite(summary["eval/return"]):
+        log.warning(
+            "the final evaluation's return is %s: its policies produce non-finite rewards (see the losses "
+            "and train/nan_resets in metrics.csv)",
+            summary["eval/return"],
+        )
     log.info(
         "done: eval return %.3f +- %.3f over %d episodes (alpha %.2f); %s",
         summary["eval/return"],
