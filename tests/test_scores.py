@@ -6,6 +6,7 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+import scipy.stats
 
 from evoctl import scores
 
@@ -102,6 +103,30 @@ def test_summary_columns_scores_and_cis(episodes):
         np.testing.assert_allclose(
             (row.normalized_score, row.score_ci_low, row.score_ci_high), expected, rtol=1e-12
         )
+
+
+def test_the_ci_over_seeds_is_students_t_over_each_seeds_mean_and_tabled_with_several_seeds(episodes):
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 40.0})
+    )
+    row = summary[(summary["env"] == "ant") & (summary["method"] == "pd")].iloc[0]
+    per_seed = episodes[(episodes["env"] == "ant") & (episodes["method"] == "pd")].groupby("seed")["return"]
+    means = per_seed.mean().to_numpy()
+    half = scipy.stats.t.ppf(0.975, 2) * means.std(ddof=1) / math.sqrt(3)
+    assert row["return_seed_ci_low"] == pytest.approx(means.mean() - half)
+    assert row["return_seed_ci_high"] == pytest.approx(means.mean() + half)
+    score = lambda j: 100 * (j - 0.0) / (row["best_baseline_return"] - 0.0)
+    assert row["score_seed_ci_low"] == pytest.approx(score(means.mean() - half))
+    assert row["score_seed_ci_high"] - row["score_seed_ci_low"] > row["score_ci_high"] - row["score_ci_low"]
+    table = scores.format_table(summary)
+    half_score = (row["score_seed_ci_high"] - row["score_seed_ci_low"]) / 2
+    assert f"| ant | {row['normalized_score']:.1f} ± {half_score:.1f} (3) |" in table
+
+    one_seed = scores.compute_method_returns(episodes[episodes["seed"] == 0])
+    assert one_seed[["return_seed_ci_low", "return_seed_ci_high"]].isna().all().all()  # unknown spread
+    lone = scores.compute_summary(one_seed, scores.compute_references(one_seed, {"ant": 0.0, "hopper": 40.0}))
+    assert "Over training seeds" not in scores.format_table(lone)
 
 
 def test_baselines_below_random_swap_the_score_ci_ends():

@@ -39,6 +39,8 @@ METHOD_RETURN_COLUMNS = (  # compute_method_returns': the first columns of summa
     "mean_return",
     "return_ci_low",
     "return_ci_high",
+    "return_seed_ci_low",  # the 95% CI over training seeds: Student's t over each seed's mean return
+    "return_seed_ci_high",
     "mean_violations",
 )
 SUMMARY_COLUMNS = (
@@ -46,6 +48,8 @@ SUMMARY_COLUMNS = (
     "normalized_score",
     "score_ci_low",
     "score_ci_high",
+    "score_seed_ci_low",
+    "score_seed_ci_high",
     "random_return",
     "best_baseline_return",
     "best_baseline_method",
@@ -120,11 +124,15 @@ def compute_normalized(returns, random_return, best_return):
 
 def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     """Per (env, method): n_seeds (distinct training seeds), n_unfinished (runs whose checkpoint is before
-    the end of their budget), n_episodes (finite returns), the mean return with its CI and the mean safety
+    the end of their budget), n_episodes (finite returns), the mean return with its CI over the pooled
+    episodes (the paper's) and its CI over the seeds (Student's t over each seed's mean return, NaN for one
+    seed: the spread a rerun with other seeds shows, which the pooled one does not see), and the mean safety
     violations per episode (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
         mean, low, high = compute_ci(group["return"])
+        finite = group[np.isfinite(group["return"].to_numpy(np.float64))]
+        _, seed_low, seed_high = compute_ci(finite.groupby("seed")["return"].mean(), student=True)
         unfinished = group.loc[group["checkpoint_step"] < group["budget_sections"], "run_dir"]
         rows.append(
             {
@@ -136,6 +144,8 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
                 "mean_return": mean,
                 "return_ci_low": low,
                 "return_ci_high": high,
+                "return_seed_ci_low": seed_low,
+                "return_seed_ci_high": seed_high,
                 "mean_violations": float(np.nanmean(group["violations"].to_numpy(np.float64))),
             }
         )
@@ -227,11 +237,11 @@ def compute_summary(method_returns: pd.DataFrame, references: pd.DataFrame) -> p
     table = method_returns.merge(references, on="env", how="left")
     j_random, j_best = table["random_return"], table["best_baseline_return"]
     table["normalized_score"] = compute_normalized(table["mean_return"], j_random, j_best)
-    ends = [compute_normalized(table[c], j_random, j_best) for c in ("return_ci_low", "return_ci_high")]
-    table["score_ci_low"] = np.fmin(*ends)
-    table["score_ci_high"] = np.fmax(*ends)
-    table["score_ci_low"] = table["score_ci_low"].where(np.isfinite(ends[0]) & np.isfinite(ends[1]))
-    table["score_ci_high"] = table["score_ci_high"].where(np.isfinite(ends[0]) & np.isfinite(ends[1]))
+    for kind in ("", "seed_"):
+        ends = [compute_normalized(table[f"return_{kind}ci_{e}"], j_random, j_best) for e in ("low", "high")]
+        known = np.isfinite(ends[0]) & np.isfinite(ends[1])
+        table[f"score_{kind}ci_low"] = pd.Series(np.fmin(*ends), index=table.index).where(known)
+        table[f"score_{kind}ci_high"] = pd.Series(np.fmax(*ends), index=table.index).where(known)
     order = {
         "env": {e: i for i, e in enumerate(env_order(table["env"]))},
         "method": {m: i for i, m in enumerate(method_order(table["method"]))},
@@ -368,22 +378,11 @@ def format_cell(score: float, low: float, high: float) -> str:
     return f"{score:.1f} ± {(high - low) / 2:.1f}"
 
 
-def format_table(
-    summary: pd.DataFrame, title: str = "Normalized evaluation scores R", reference: Path | None = None
-) -> str:
-    """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
-    the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
-    unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
-    J_random and J_best came from, named under the table."""
-    methods = method_order(summary["method"])
-    envs = env_order(summary["env"])
-    cells = summary.set_index(["env", "method"])
-    lines = [
-        f"# {title}",
-        "",
-        "| Environment | " + " | ".join(methods) + " |",
-        "|---|" + "---:|" * len(methods),
-    ]
+def _score_table(cells: pd.DataFrame, envs: list[str], methods: list[str], seeds: bool) -> list[str]:
+    """The lines of a table of `score ± CI half-width`, envs by methods: the pooled CI with the highest return
+    of each row in bold and unfinished runs marked, or (`seeds`) the CI over seeds with the seed count."""
+    lines = ["| Environment | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    kind = "seed_" if seeds else ""
     for env in envs:
         row = cells.loc[env]
         scores, returns = row["normalized_score"].astype(float), row["mean_return"].astype(float)
@@ -395,10 +394,27 @@ def format_table(
                 cols.append("—")
                 continue
             r = row.loc[method]
-            cell = format_cell(r["normalized_score"], r["score_ci_low"], r["score_ci_high"])
+            cell = format_cell(r["normalized_score"], r[f"score_{kind}ci_low"], r[f"score_{kind}ci_high"])
+            if seeds:
+                cols.append(f"{cell} ({r['n_seeds']})")
+                continue
             cell = f"**{cell}**" if np.isfinite(r["normalized_score"]) and r["mean_return"] == best else cell
             cols.append(cell + UNFINISHED_MARK if r["n_unfinished"] > 0 else cell)
         lines.append(f"| {env} | " + " | ".join(cols) + " |")
+    return lines
+
+
+def format_table(
+    summary: pd.DataFrame, title: str = "Normalized evaluation scores R", reference: Path | None = None
+) -> str:
+    """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
+    the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
+    unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
+    J_random and J_best came from, named under the table."""
+    methods = method_order(summary["method"])
+    envs = env_order(summary["env"])
+    cells = summary.set_index(["env", "method"])
+    lines = [f"# {title}", "", *_score_table(cells, envs, methods, seeds=False)]
     refs = summary.drop_duplicates("env").set_index("env").loc[envs]
     flipped = reversed_references(refs.reset_index())
     level = flipped["best_baseline_return"] == flipped["random_return"]
@@ -409,6 +425,19 @@ def format_table(
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
         "seeds ± the 95% CI half-width (normal approximation).",
+        *(
+            [
+                "",
+                "Over training seeds: R ± the 95% CI half-width of the mean of each seed's mean return "
+                "(Student's t; in brackets, the seeds). The pooled CI above counts every episode as "
+                "independent and does not see how much seeds differ; this one is what a rerun with other "
+                "seeds would vary by, and is wide with few seeds.",
+                "",
+                *_score_table(cells, envs, methods, seeds=True),
+            ]
+            if (summary["n_seeds"] > 1).any()
+            else []
+        ),
         *(
             ["", f"J_random and J_best are fixed by reference={reference}, not computed in this evaluation."]
             if reference is not None
