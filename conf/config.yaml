@@ -7,6 +7,7 @@ defaults:
   - pgpe: default
   - anneal: linear
   - budget: paper
+  - override hydra/job_logging: evoctl  # Hydra's default, train.log opened at its first line
   - _self_
 
 seed: 0
@@ -29,12 +30,6 @@ hydra:
     # One directory per job: its env, low level and seed, then its other overrides, if any
     # (reacher1d-mlp-seed0+pgpe.generations=2): jobs of a sweep over any key get directories of their own.
     subdir: ${env.name}-${lowlevel.name}-seed${seed}${evoctl_overrides:${hydra.job.override_dirname}}
-  # train.log is opened at its first line, not before the job starts: a job refused there (the directory in
-  # use, another run's checkpoints) logs nothing and leaves the run's log as it was
-  job_logging:
-    handlers:
-      file:
-        delay: true
   job:
     name: train
     chdir: false

@@ -306,6 +306,18 @@ def test_rows_and_columns_read_in_order_with_numbers_compared_as_numbers():
     """`=500` before `=1000`, as a reader expects (a string sort puts 1000 first): summary.csv, table.md."""
     envs = ["reacher1d{episode_sim_steps=1000}", "reacher1d", "reacher1d{episode_sim_steps=500}", "ant"]
     assert scores.env_order(envs) == [envs[3], envs[1], envs[2], envs[0]]
+    signs = ["a{x=1}", "a{x=-1}", "a{x=1.0}", "a{x=-2}", "a{x=1E3}"]  # equal numbers: by text, whatever order
+    assert (
+        scores.env_order(signs)
+        == scores.env_order(signs[::-1])
+        == [
+            "a{x=-2}",
+            "a{x=-1}",
+            "a{x=1.0}",
+            "a{x=1}",
+            "a{x=1E3}",
+        ]
+    )
     methods = ["mlp{pgpe.pop_size=512}", "torque", "mlp{pgpe.pop_size=64}", "pd{kp=10}", "pd{kp=2.5}"]
     assert scores.method_order(methods) == [methods[4], methods[3], methods[1], methods[2], methods[0]]
     runs = {

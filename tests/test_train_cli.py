@@ -109,7 +109,7 @@ def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message
         ),
         (  # Orbax would list it as no checkpoint, train a section and fail at its save
             {"config.yaml": "seed: 0\n", "versions.json": "{}", "checkpoints": "a file"},
-            "checkpoints is not a directory (move it aside to train here)",
+            "checkpoints is not a directory (move it aside to train in ",
         ),
         (  # a finished run whose checkpoints were left behind (gpu_results.sh's results.tgz)
             {"config.yaml": "seed: 0\n", "versions.json": "{}", "summary.json": "{}"},
@@ -338,8 +338,9 @@ def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
 @pytest.mark.parametrize("key", ["hydra.run.dir", "hydra.sweep.dir"])
 def test_an_output_directory_at_a_file_is_refused_in_one_line(tmp_path, key):
     (tmp_path / "notes.txt").write_text("")
+    sweep = ["-m"] if key == "hydra.sweep.dir" else []  # the directory Hydra would make
     for value in (tmp_path / "notes.txt", tmp_path / "notes.txt" / "run"):
-        result = evoctl("train", *SMOKE, f"{key}={value}", cwd=tmp_path, timeout=120)
+        result = evoctl("train", *sweep, *SMOKE, f"{key}={value}", cwd=tmp_path, timeout=120)
         assert result.returncode == 1 and "Traceback" not in result.stderr
         assert f"{tmp_path / 'notes.txt'} is a file, not a directory" in result.stderr
 

@@ -52,7 +52,7 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
         raise ValueError(f"resume={run_dir}: a file, not a run directory")
     if not run_dir.is_dir():
         raise ValueError(f"resume={run_dir}: no such directory")
-    check_checkpoint_dir(run_dir, "resume")
+    check_checkpoint_dir(run_dir)
     if not (run_dir / CONFIG_FILE).is_file():
         raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
     latest = latest_step(run_dir)
@@ -71,12 +71,12 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
             )
 
 
-def check_checkpoint_dir(run_dir: Path, what: str) -> None:
+def check_checkpoint_dir(run_dir: Path) -> None:
     """Raises ValueError if the run's checkpoints/ is there but not a directory: Orbax would list it as empty
     and fail at the first save, a section later."""
     path = Path(run_dir) / CHECKPOINT_DIR
     if path.exists() and not path.is_dir():
-        raise ValueError(f"{what}={run_dir}: {path} is not a directory (move it aside to train here)")
+        raise ValueError(f"{path} is not a directory (move it aside to train in {run_dir})")
 
 
 def _not_read_only_notice(record: logging.LogRecord) -> bool:
@@ -94,7 +94,10 @@ class _OnceAStepMetadataNotice(logging.Filter):
     the run were lost. What evoctl restores is checked itself (`restore`), so such a notice comes once per
     file, as a warning saying so."""
 
-    PATTERN = re.compile(r"^(Failed to json parse Metadata file|Metadata file does not exist): ([^\s,]+)")
+    PATTERN = re.compile(
+        r"^(Failed to json parse Metadata file|Metadata file does not exist): (.+?)(?:, file content: |$)",
+        re.S,
+    )
 
     def __init__(self):
         super().__init__()
@@ -287,6 +290,8 @@ def mute_read_failures() -> Callable[[], None]:
 def _strict(value: Any) -> Any:
     """`value` with each non-finite float as None: JSON has no NaN or Infinity (json.dumps would write them,
     and strict readers such as jq or JSON.parse refuse the file)."""
+    if isinstance(value, np.generic):  # a numpy scalar, which json would write through default=str
+        value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):

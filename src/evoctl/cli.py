@@ -191,11 +191,12 @@ def _check_group_choices(argv: list[str]) -> None:
 
 
 def _check_output_dirs(argv: list[str]) -> None:
-    """`hydra.run.dir=` or `hydra.sweep.dir=` at a file, or under one: one line, where Hydra's makedirs raises
-    out of its launcher. A value with an interpolation (`${now:...}`) is Hydra's to resolve."""
+    """`hydra.run.dir=` (or with -m `hydra.sweep.dir=`) at a file, or under one: one line, where Hydra's
+    makedirs raises out of its launcher. A value with an interpolation (`${now:...}`) is Hydra's."""
+    used = "hydra.sweep.dir" if any(a in ("-m", "--multirun") for a in argv) else "hydra.run.dir"
     for arg in argv:
         key, _, value = arg.lstrip("+").partition("=")
-        if key not in ("hydra.run.dir", "hydra.sweep.dir") or not value or "${" in value:
+        if key != used or not value or "${" in value:
             continue
         if len(value) > 1 and value[0] == value[-1] and value[0] in "'\"":
             value = value[1:-1]

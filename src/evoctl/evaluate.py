@@ -743,9 +743,7 @@ def main(argv: Sequence[str]) -> None:
             len(run_dirs) - len(skipped),
             len(run_dirs),
             f", {len(skipped)} skipped" if skipped else "",
-            f"; {len(problems)} runs= entr{'ies' if len(problems) > 1 else 'y'} without a run"
-            if problems
-            else "",
+            f"; {len(problems)} path(s) without a run" if problems else "",
             ", ".join(written),
             args.out,
         )

@@ -74,7 +74,7 @@ def is_evocontrol(method: str) -> bool:
     return method.startswith(EVOCONTROL_PREFIX)
 
 
-_NUMBER = re.compile(r"(\d+(?:\.\d+)?(?:e[-+]?\d+)?)")
+_NUMBER = re.compile(r"((?:(?<==)-)?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?)")  # a sign only after "=": "x=-1"
 
 
 def natural_key(label: str) -> list:
@@ -86,13 +86,13 @@ def natural_key(label: str) -> list:
 
 def env_order(envs) -> list[str]:
     """The env rows in reading order (`natural_key`): an env, then its variants by their options' values."""
-    return sorted(set(envs), key=natural_key)
+    return sorted(set(envs), key=lambda e: (natural_key(e), e))  # equal numbers (=1, =1.0): by text
 
 
 def method_order(methods) -> list[str]:
     """Baselines first, then EvoControl variants, each in reading order (`natural_key`; the column order of
     Table 3)."""
-    return sorted(set(methods), key=lambda m: (is_evocontrol(m), natural_key(m)))
+    return sorted(set(methods), key=lambda m: (is_evocontrol(m), natural_key(m), m))
 
 
 def compute_ci(values, student: bool = False) -> tuple[float, float, float]:

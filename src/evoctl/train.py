@@ -642,7 +642,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
     try:
-        checkpoint.check_checkpoint_dir(run_dir, "resume" if cfg.resume else "hydra.run.dir")
+        checkpoint.check_checkpoint_dir(run_dir)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     latest = checkpoint.latest_step(run_dir)
