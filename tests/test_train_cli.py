@@ -59,7 +59,13 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
         (["lowlevel=fancy"], "lowlevel=fancy: no lowlevel 'fancy'; the lowlevel options: mlp, mlp_error"),
         (["env=antt"], "env=antt: no env 'antt' (did you mean ant?); the env options: ant, halfcheetah"),
         (["-m", "budget=smoke,tiny"], "no budget 'tiny'; the budget options: paper, small, smoke"),
-        (["ppo.num_envs=abc"], "ppo.num_envs"),
+        (
+            ["ppo.num_envs=abc"],
+            "ppo.num_envs=abc: Value 'abc' of type 'str' could not be converted to Integer",
+        ),
+        (["seed=1.5"], "seed=1.5: Value '1.5' of type 'float' could not be converted to Integer"),
+        (["ppo.hidden_sizes=32"], "ppo.hidden_sizes=32: Invalid value assigned: int is not a ListConfig"),
+        (["-m", "seed=0,abc"], "seed=0,abc: Value 'abc' of type 'str' could not be converted to Integer"),
         (
             ["ppo.num_minibatches=3"],
             "ppo.num_envs * ppo.num_steps = 128 is not divisible by ppo.num_minibatches = 3",
@@ -95,7 +101,9 @@ def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message
     )
     assert result.returncode != 0
     assert message in result.stderr + result.stdout
-    assert "Traceback" not in result.stderr
+    assert (
+        "Traceback" not in result.stderr and "HYDRA_FULL_ERROR" not in result.stderr
+    )  # one line, not Hydra's
     assert not (tmp_path / "run").exists()  # nor a directory left that looks like a run
 
 

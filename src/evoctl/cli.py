@@ -41,6 +41,7 @@ def _train(argv: list[str]) -> None:
 
     _check_top_level_keys(argv)
     _check_group_choices(argv)
+    _check_value_types(argv)
     _check_output_dirs(argv)
     argv = _resume_overrides(argv)
     register_schemas()
@@ -188,6 +189,39 @@ def _check_group_choices(argv: list[str]) -> None:
                     f"evoctl train: {arg}: no {group} {option!r}{hint}; the {group} options: "
                     f"{', '.join(choices[group])}"
                 )
+
+
+def _check_value_types(argv: list[str]) -> None:
+    """`seed=abc`, `ppo.hidden_sizes=32`, `devices=auto`: one line with OmegaConf's reason, where Hydra prints
+    a block naming evoctl's schema classes. Each value of a sweep is checked; a group choice, a `hydra.` key,
+    an interpolation and a command line Hydra's grammar refuses are left to Hydra."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf, ValidationError
+
+    from evoctl.config import TrainSchema, top_level_keys
+
+    if any(arg in ("-sc", "--shell-completion") for arg in argv):
+        return
+    words = [a for a in argv if not a.startswith("-") and "=" in a and not a.lstrip("+~").startswith("hydra")]
+    try:
+        overrides = OverridesParser.create().parse_overrides(words)
+    except Exception:  # Hydra's grammar error, in its own words
+        return
+    schema, groups, keys = OmegaConf.structured(TrainSchema), set(group_choices()), set(top_level_keys())
+    for word, override in zip(words, overrides, strict=True):
+        key = override.key_or_group
+        if override.is_delete() or key in groups or key.split(".")[0] not in keys or "/" in key or "@" in key:
+            continue
+        values = list(override.sweep_iterator()) if override.is_sweep_override() else [override.value()]
+        for value in values:
+            if isinstance(value, str) and "${" in value:
+                continue
+            try:
+                OmegaConf.update(schema.copy(), key, value, merge=True)
+            except ValidationError as err:
+                raise SystemExit(f"evoctl train: {word}: {str(err).splitlines()[0]}") from None
+            except Exception:  # not a value this check understands: Hydra's to judge
+                continue
 
 
 def _check_output_dirs(argv: list[str]) -> None:
