@@ -135,6 +135,21 @@ def test_resume_of_a_directory_that_is_not_a_run(tmp_path, files, message):
     assert sorted(p.name for p in run.iterdir()) == sorted(files)  # nothing written into it
 
 
+@pytest.mark.parametrize("text", ["", "- a\n- list\n"])
+def test_resume_of_a_run_whose_config_is_empty_or_a_list_says_so(tmp_path, text):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(text)
+    (run / "versions.json").write_text("{}")
+    result = evoctl("train", f"resume={run}", cwd=tmp_path, timeout=120)
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert (
+        "config.yaml is not a config this evoctl can build (ValueError: empty, or not a mapping"
+        in result.stderr
+    )
+    assert (run / "config.yaml").read_text() == text and not (run / "checkpoints").exists()
+
+
 @pytest.mark.slow
 def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path):
     args = [*SMOKE, "lowlevel=mlp", "budget.sections=3", "seed=5"]

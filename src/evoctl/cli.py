@@ -333,6 +333,8 @@ def _hydra_quoted(value: str) -> str:
 
 
 def _envs(argv: list[str]) -> None:
+    if argv:
+        raise SystemExit(f"evoctl envs: takes no arguments, got: {' '.join(argv)}")
     from rich.console import Console
     from rich.table import Table
 

@@ -336,6 +336,8 @@ def _saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
         raise SystemExit(f"evoctl train: {err}") from None
     try:
         saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
+        if not isinstance(saved, dict) or not saved:
+            raise ValueError("empty, or not a mapping of keys")
         return to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
     except Exception as err:
         raise SystemExit(
