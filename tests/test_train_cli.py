@@ -508,3 +508,13 @@ def test_a_diverging_run_is_warned_of_and_its_summary_stays_strict_json(tmp_path
 
     summary = json.loads((run / "summary.json").read_text(), parse_constant=no_constants)
     assert summary["eval/return"] is None and summary["eval/episodes"] == 4
+
+
+def test_a_budget_that_rounds_far_from_its_hl_steps_says_what_it_trains(tmp_path):
+    """Whole PPO updates, at least one a section: budget.hl_steps=1 trains 2 x 128 high-level steps."""
+    result = evoctl("train", *SMOKE, "lowlevel=pd", "budget.hl_steps=1", f"hydra.run.dir={tmp_path / 'r'}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    said = "budget.hl_steps=1 trains 256 high-level steps: whole PPO updates of ppo.num_envs x ppo.num_steps"
+    assert f"{said} = 128, at least one a section (2 sections)" in result.stderr + result.stdout
+    plain = (tmp_path / "r" / "train.log").read_text()
+    assert plain.count("budget.hl_steps=") == 1

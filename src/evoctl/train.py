@@ -48,7 +48,7 @@ from evoctl.config import (
     upgrade_saved_config,
 )
 from evoctl.controllers import make_controller
-from evoctl.envs import make_env
+from evoctl.envs import SUBSTEPS, make_env
 from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
 from evoctl.plots import plot_learning_curves
 from evoctl.progress import ProgressReporter
@@ -748,6 +748,16 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
         if trainer.trainable
         else "",
     )
+    planned = sections * trainer.updates_per_section * ppo_batch * substeps // SUBSTEPS  # high-level steps
+    if abs(planned - cfg.budget.hl_steps) > 0.25 * cfg.budget.hl_steps:
+        log.warning(
+            "budget.hl_steps=%d trains %d high-level steps: whole PPO updates of ppo.num_envs x "
+            "ppo.num_steps = %d, at least one a section (%d sections)",
+            cfg.budget.hl_steps,
+            planned,
+            ppo_batch,
+            sections,
+        )
     diverged = False  # warned of once
 
     def check_diverged(rows: list[dict], phase: str, section: int) -> None:
