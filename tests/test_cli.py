@@ -25,6 +25,7 @@ def test_unknown_command_lists_the_valid_ones():
     assert bare.returncode != 0 and "usage: evoctl <command>" in bare.stderr
     helped = evoctl("--help")
     assert helped.returncode == 0 and "usage: evoctl <command>" in helped.stdout
+    assert "usage: evoctl envs" in evoctl("envs", "--help").stdout
     extra = evoctl("envs", "--bogus")
     assert extra.returncode == 1 and "evoctl envs: takes no arguments, got: --bogus" in extra.stderr
 

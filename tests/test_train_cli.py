@@ -66,6 +66,11 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
         (["seed=1.5"], "seed=1.5: Value '1.5' of type 'float' could not be converted to Integer"),
         (["ppo.hidden_sizes=32"], "ppo.hidden_sizes=32: Invalid value assigned: int is not a ListConfig"),
         (["-m", "seed=0,abc"], "seed=0,abc: Value 'abc' of type 'str' could not be converted to Integer"),
+        # a word Hydra's grammar refuses unquoted (a sweep job's directory) does not hide the others
+        (
+            ["resume=/no/a+b=2", "devices=abc"],
+            "devices=abc: Value 'abc' of type 'str' could not be converted to",
+        ),
         (
             ["ppo.num_minibatches=3"],
             "ppo.num_envs * ppo.num_steps = 128 is not divisible by ppo.num_minibatches = 3",

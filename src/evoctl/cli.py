@@ -202,22 +202,30 @@ def _check_value_types(argv: list[str]) -> None:
 
     if any(arg in ("-sc", "--shell-completion") for arg in argv):
         return
-    words = [a for a in argv if not a.startswith("-") and "=" in a and not a.lstrip("+~").startswith("hydra")]
-    try:
-        overrides = OverridesParser.create().parse_overrides(words)
-    except Exception:  # Hydra's grammar error, in its own words
-        return
+    parser = OverridesParser.create()
     schema, groups, keys = OmegaConf.structured(TrainSchema), set(group_choices()), set(top_level_keys())
-    for word, override in zip(words, overrides, strict=True):
-        key = override.key_or_group
-        if override.is_delete() or key in groups or key.split(".")[0] not in keys or "/" in key or "@" in key:
+    for word in argv:
+        if word.startswith("-") or "=" not in word or word.lstrip("+~").startswith("hydra"):
             continue
-        values = list(override.sweep_iterator()) if override.is_sweep_override() else [override.value()]
+        try:  # a word Hydra's grammar refuses (or a sweep this cannot list: interval, glob) is Hydra's
+            override = parser.parse_override(word)
+            key = override.key_or_group
+            if (
+                override.is_delete()
+                or key in groups
+                or key.split(".")[0] not in keys
+                or "/" in key
+                or "@" in key
+            ):
+                continue
+            values = list(override.sweep_iterator()) if override.is_sweep_override() else [override.value()]
+        except Exception:
+            continue
         for value in values:
             if isinstance(value, str) and "${" in value:
                 continue
             try:
-                OmegaConf.update(schema.copy(), key, value, merge=True)
+                OmegaConf.update(schema, key, value, merge=True)
             except ValidationError as err:
                 raise SystemExit(f"evoctl train: {word}: {str(err).splitlines()[0]}") from None
             except Exception:  # not a value this check understands: Hydra's to judge
@@ -333,6 +341,9 @@ def _hydra_quoted(value: str) -> str:
 
 
 def _envs(argv: list[str]) -> None:
+    if argv in (["-h"], ["--help"]):
+        print("usage: evoctl envs   (the registered environments, with their sizes and PD gains)")
+        return
     if argv:
         raise SystemExit(f"evoctl envs: takes no arguments, got: {' '.join(argv)}")
     from rich.console import Console
