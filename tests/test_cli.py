@@ -39,6 +39,11 @@ def test_train_prints_the_composed_config():
         and "hl_steps: 1000000" in result.stdout
     )
 
+    refused = evoctl("train", "ppo.learning_rate=-1", "--cfg", "job")  # training's own checks, not only types
+    assert refused.returncode == 1 and refused.stdout == ""
+    reason = "ppo.learning_rate must be positive, got -1.0"
+    assert refused.stderr.strip() == f"evoctl train: invalid config: {reason}"
+
 
 def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):
     """evoctl's own check of `budget=...` knows conf/ only; with the search path extended (a user's own

@@ -129,6 +129,26 @@ def test_the_ci_over_seeds_is_students_t_over_each_seeds_mean_and_tabled_with_se
     assert "Over training seeds" not in scores.format_table(lone)
 
 
+def test_the_seed_table_is_centred_on_the_seeds_means_and_counts_seeds_with_a_finite_episode():
+    episodes = make_episodes(
+        {
+            ("ant", "pd", 0): [10.0, 12.0],
+            ("ant", "pd", 1): [19.0] * 6,  # more episodes: pulls the pooled mean
+            ("ant", "pd", 2): [14.0, 16.0],
+            ("ant", "pd", 3): [np.nan, np.nan],  # diverged: no finite episode, not in the CI over seeds
+        }
+    )
+    method_returns = scores.compute_method_returns(episodes)
+    returns = method_returns.iloc[0]
+    assert (returns["n_seeds"], returns["n_seeds_scored"]) == (4, 3)
+    assert returns["mean_return"] == pytest.approx(16.6)  # pooled over the 10 finite episodes
+    assert (returns["return_seed_ci_low"] + returns["return_seed_ci_high"]) / 2 == pytest.approx(15.0)
+    summary = scores.compute_summary(method_returns, scores.compute_references(method_returns, {"ant": 0.0}))
+    row = summary.iloc[0]
+    half = (row["score_seed_ci_high"] - row["score_seed_ci_low"]) / 2
+    assert f"| ant | {100 * 15.0 / 16.6:.1f} ± {half:.1f} (3) |" in scores.format_table(summary)
+
+
 def test_baselines_below_random_swap_the_score_ci_ends():
     episodes = make_episodes({("ant", "pd", 0): [-5.0, -3.0, -4.0], ("ant", "mlp", 0): [-1.0, 0.0, -2.0]})
     method_returns = scores.compute_method_returns(episodes)

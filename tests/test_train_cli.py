@@ -281,6 +281,8 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     ignored = evoctl("train", f"resume={run}", "ppo.learning_rate=0.1", "seed=5", cwd=tmp_path, timeout=120)
     assert ignored.returncode != 0
     assert "these overrides would be ignored: ppo.learning_rate=0.1 seed=5" in ignored.stderr
+    shown = evoctl("train", f"resume={run}", "--cfg", "job", cwd=tmp_path)  # "job": --cfg's, not an override
+    assert shown.returncode == 0 and shown.stdout == (run / "config.yaml").read_text()
     (run / "summary.json").unlink()
     data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
     data[0].write_bytes(data[0].read_bytes()[:100])

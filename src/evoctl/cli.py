@@ -45,6 +45,7 @@ def _train(argv: list[str]) -> None:
     _check_output_dirs(argv)
     argv = _resume_overrides(argv)
     register_schemas()
+    _check_printed_config(argv)
 
     @hydra.main(config_path=config_dir(), config_name="config", version_base="1.3")
     def train_app(cfg):
@@ -232,6 +233,40 @@ def _check_value_types(argv: list[str]) -> None:
                 continue
 
 
+def _check_printed_config(argv: list[str]) -> None:
+    """`--cfg job` prints the composed config without calling the job, so evoctl's own checks (ranges, one
+    of, finite) would not run: they run here on the same composition, and a config that training would
+    refuse is refused with its reason rather than printed. Left to Hydra: sweeps, `resume=` (the saved config
+    is the one trained), another config file or search path, and anything that does not compose."""
+    if not any(a in ("--cfg", "-c") for a in argv) or any(
+        a in ("-m", "--multirun", "-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir")
+        or a.startswith(("--config-name=", "--config-path=", "--config-dir="))
+        or a.lstrip("+").startswith(("hydra.searchpath", "resume="))
+        for a in argv
+    ):
+        return
+    from hydra import compose, initialize_config_dir
+
+    from evoctl.config import to_train_config
+
+    overrides = [
+        a
+        for a in argv
+        if not a.startswith("-")
+        and ("=" in a or a.startswith("~"))
+        and not a.lstrip("+~").startswith("hydra")
+    ]
+    try:
+        with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+            cfg = compose(config_name="config", overrides=overrides)
+    except Exception:  # Hydra's to report, as it would without this check
+        return
+    try:
+        to_train_config(cfg)
+    except ValueError as err:
+        raise SystemExit(f"evoctl train: invalid config: {err}") from None
+
+
 def _check_output_dirs(argv: list[str]) -> None:
     """`hydra.run.dir=` (or with -m `hydra.sweep.dir=`) at a file, or under one: one line, where Hydra's
     makedirs raises out of its launcher. A value with an interpolation (`${now:...}`) is Hydra's."""
@@ -299,7 +334,8 @@ def enable_compilation_cache() -> None:
 
 
 def _resume_overrides(argv: list[str]) -> list[str]:
-    """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again."""
+    """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again (with `--cfg job`: print
+    the config it goes on with, its saved one)."""
     resume = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
     if not resume or resume[-1] == "auto":  # auto: the run's own hydra.run.dir, resumed if it holds one
         return argv
@@ -320,13 +356,22 @@ def _resume_overrides(argv: list[str]) -> list[str]:
     ignored = [
         a
         for a in argv
-        if not a.startswith("-") and not a.lstrip("+").startswith(("resume=", "hydra.", "devices="))
+        if not a.startswith("-")
+        and ("=" in a or a.startswith("~"))  # an override: other words are flags' values (--cfg job)
+        and not a.lstrip("+").startswith(("resume=", "hydra.", "devices="))
     ]
     if ignored:
         raise SystemExit(
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
+    cfg_flag = next((i for i, a in enumerate(argv) if a in ("--cfg", "-c")), None)
+    if cfg_flag is not None and argv[cfg_flag + 1 : cfg_flag + 2] == ["job"]:
+        from evoctl.checkpoint import CONFIG_FILE
+
+        # the config the run goes on with is its saved one, not the defaults Hydra would compose
+        print((run_dir / CONFIG_FILE).read_text(), end="")
+        raise SystemExit(0)
     rest = [a for a in argv if not a.lstrip("+").startswith("resume=")]
     quoted = _hydra_quoted(str(run_dir))  # a sweep job's directory holds "=" (its overrides)
     return [*rest, f"resume={quoted}", f"hydra.run.dir={quoted}"]

@@ -515,15 +515,13 @@ def evaluate_runs(
                 len(returns),
             )
         log.info(
-            "[%d/%d] %s/%s seed %d, checkpoint %d%s: return %.3f ± %.3f over %d episodes (%.1f s) %s",
+            "[%d/%d] %s/%s seed %d, checkpoint %d%s: return %s (%.1f s) %s",
             i,
             len(run_dirs),
             *key,
             run.step,
             "" if run.finished else f" of {run.cfg.budget.sections} (unfinished run)",
-            np.mean(returns[finite]) if finite.any() else math.nan,
-            np.std(returns[finite]) if finite.any() else math.nan,
-            args.episodes,
+            _describe_returns(returns[finite]),
             time.perf_counter() - t0,
             run_dir,
         )
@@ -598,6 +596,17 @@ def _training_identity(cfg: TrainConfig) -> tuple:
     apart (`_training_keys`, so the same method label: `method_labels`) and seed."""
     keys = tuple(sorted((k, repr(v)) for k, v in _training_keys(cfg).items()))
     return cfg.env.name, env_options(cfg.env), method_name(cfg), keys, cfg.seed
+
+
+def _describe_returns(returns: np.ndarray) -> str:
+    """`mean (std s) over n episodes` of the finite returns: the spread of the episodes, not a CI (eval's
+    summary.csv has those); no std for a single episode, whose spread is unknown rather than 0."""
+    n = returns.size
+    if n == 0:
+        return "n/a (no finite episode)"
+    if n == 1:
+        return f"{returns[0]:.3f} over 1 episode"
+    return f"{returns.mean():.3f} (std {returns.std():.3f}) over {n} episodes"
 
 
 def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:

@@ -34,6 +34,7 @@ METHOD_RETURN_COLUMNS = (  # compute_method_returns': the first columns of summa
     "env",
     "method",
     "n_seeds",
+    "n_seeds_scored",  # of those, the seeds with a finite episode: the n of the CI over seeds
     "n_unfinished",  # runs scored from a checkpoint before the end of their budget
     "n_episodes",
     "mean_return",
@@ -123,7 +124,8 @@ def compute_normalized(returns, random_return, best_return):
 
 
 def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per (env, method): n_seeds (distinct training seeds), n_unfinished (runs whose checkpoint is before
+    """Per (env, method): n_seeds (distinct training seeds), n_seeds_scored (those with a finite episode),
+    n_unfinished (runs whose checkpoint is before
     the end of their budget), n_episodes (finite returns), the mean return with its CI over the pooled
     episodes (the paper's) and its CI over the seeds (Student's t over each seed's mean return, NaN for one
     seed: the spread a rerun with other seeds shows, which the pooled one does not see), and the mean safety
@@ -132,13 +134,15 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
         mean, low, high = compute_ci(group["return"])
         finite = group[np.isfinite(group["return"].to_numpy(np.float64))]
-        _, seed_low, seed_high = compute_ci(finite.groupby("seed")["return"].mean(), student=True)
+        seed_means = finite.groupby("seed")["return"].mean()
+        _, seed_low, seed_high = compute_ci(seed_means, student=True)
         unfinished = group.loc[group["checkpoint_step"] < group["budget_sections"], "run_dir"]
         rows.append(
             {
                 "env": env,
                 "method": method,
                 "n_seeds": int(group["seed"].nunique()),
+                "n_seeds_scored": len(seed_means),
                 "n_unfinished": int(unfinished.nunique()),
                 "n_episodes": int(np.isfinite(group["return"].to_numpy(np.float64)).sum()),
                 "mean_return": mean,
@@ -394,10 +398,13 @@ def _score_table(cells: pd.DataFrame, envs: list[str], methods: list[str], seeds
                 cols.append("—")
                 continue
             r = row.loc[method]
-            cell = format_cell(r["normalized_score"], r[f"score_{kind}ci_low"], r[f"score_{kind}ci_high"])
-            if seeds:
-                cols.append(f"{cell} ({r['n_seeds']})")
+            low, high = r[f"score_{kind}ci_low"], r[f"score_{kind}ci_high"]
+            if seeds:  # centred on the mean of the seeds' means, which is the pooled mean only when every
+                # seed has as many finite episodes
+                centre = (low + high) / 2 if np.isfinite(low) and np.isfinite(high) else r["normalized_score"]
+                cols.append(f"{format_cell(centre, low, high)} ({r['n_seeds_scored']})")
                 continue
+            cell = format_cell(r["normalized_score"], low, high)
             cell = f"**{cell}**" if np.isfinite(r["normalized_score"]) and r["mean_return"] == best else cell
             cols.append(cell + UNFINISHED_MARK if r["n_unfinished"] > 0 else cell)
         lines.append(f"| {env} | " + " | ".join(cols) + " |")
@@ -428,10 +435,10 @@ def format_table(
         *(
             [
                 "",
-                "Over training seeds: R ± the 95% CI half-width of the mean of each seed's mean return "
-                "(Student's t; in brackets, the seeds). The pooled CI above counts every episode as "
-                "independent and does not see how much seeds differ; this one is what a rerun with other "
-                "seeds would vary by, and is wide with few seeds.",
+                "Over training seeds: R of the mean of the seeds' mean returns ± its 95% CI half-width "
+                "(Student's t; in brackets, the seeds with a finite episode). The pooled CI above counts "
+                "every episode as independent and does not see how much seeds differ; this one is what a "
+                "rerun with other seeds would vary by, and is wide with few seeds.",
                 "",
                 *_score_table(cells, envs, methods, seeds=True),
             ]
