@@ -43,6 +43,8 @@ def test_train_prints_the_composed_config():
     assert refused.returncode == 1 and refused.stdout == ""
     reason = "ppo.learning_rate must be positive, got -1.0"
     assert refused.stderr.strip() == f"evoctl train: invalid config: {reason}"
+    more = evoctl("train", "devices=4", "--cfg", "job")  # the device count too
+    assert more.returncode == 1 and "devices=4, but this process has 1 local cpu device" in more.stderr
 
 
 def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):

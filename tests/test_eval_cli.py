@@ -317,9 +317,12 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
     (tmp_path / "killed" / "early").mkdir(parents=True)  # a run killed before its first checkpoint is one
     (tmp_path / "killed" / "early" / "config.yaml").write_text("seed: 0\n")
     (tmp_path / "killed" / "early" / "versions.json").write_text("{}\n")
+    (tmp_path / "s1" / "multirun.yaml").write_text("hydra: {}\n")  # a sweep's file beside its runs
     runs, problems = find_runs(
         [
             str(tmp_path / "s*"),
+            str(tmp_path / "s1" / "*"),  # its runs, and multirun.yaml, which is no run
+            str(tmp_path / "s1" / "*.yaml"),
             str(tmp_path / "single"),
             str(tmp_path / "s1" / "a-seed0"),
             str(tmp_path / "nothing"),
@@ -335,6 +338,7 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
         "directory holds run directories)"
     )
     assert problems == [
+        f"runs={tmp_path / 's1' / '*.yaml'}: matches no directory",
         f"{tmp_path / 'nothing'}: {nothing}",
         f"runs={tmp_path / 'gone'}: no such file or directory",
         f"{tmp_path / 'conf'}: {nothing}",

@@ -5,6 +5,7 @@ import json
 import os
 import shlex
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -13,11 +14,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from evoctl_cli import run_evoctl
 from omegaconf import OmegaConf
 
-from evoctl import checkpoint
+from evoctl import checkpoint, train
 from evoctl.train import LOCK_FILE
 
 SMOKE = ["budget=smoke", "env=reacher1d"]
@@ -198,9 +200,11 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
 def test_a_stopped_multirun_relaunched_with_resume_auto_ends_with_two_complete_runs(tmp_path):
     sweep = tmp_path / "sweep"
     plain = ["-m", *SMOKE, "lowlevel=pd", "seed=0,1", f"hydra.sweep.dir={sweep}"]
-    fault = {"EVOCTL_FAULT_KILL_AFTER_SECTION": "1", "EVOCTL_FAULT_SIGNAL": "INT"}
+    fault = {"EVOCTL_FAULT_KILL_AFTER_SECTION": "1.saving", "EVOCTL_FAULT_SIGNAL": "INT"}
     stopped = evoctl("train", *plain, cwd=tmp_path, env_extra=fault)
-    assert stopped.returncode == 130  # Ctrl-C in seed 0's job, after its section 1; seed 1 never started
+    # Ctrl-C in seed 0's job as its checkpoint 1 starts to be written: raised once it is (Orbax's save
+    # threads, interrupted, printed a hundred lines of tracebacks); seed 1 never started
+    assert stopped.returncode == 130 and "Traceback" not in stopped.stderr
     assert checkpoint.complete_steps(sweep / "reacher1d-pd-seed0+budget=smoke") == [1]
     assert not (sweep / "reacher1d-pd-seed1+budget=smoke").exists()
     # the message gives the sweep's command with resume=auto (a requeued job's, too: a SIGKILL says nothing)
@@ -329,6 +333,26 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_ctrl_c_while_deferred_or_discarded_is_raised_at_the_next_safe_point():
+    handler = signal.getsignal(signal.SIGINT)
+    with train._CtrlC() as ctrl_c:
+        with pytest.raises(KeyboardInterrupt):
+            with ctrl_c.deferred():  # a checkpoint being written
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                finished = True  # the save goes on to its end
+        assert finished
+    with train._CtrlC() as ctrl_c:
+        try:  # discarded, as Python does with one raised inside a callback (JAX's GC callback)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass
+        with pytest.raises(KeyboardInterrupt):
+            ctrl_c.check()
+    assert signal.getsignal(signal.SIGINT) is handler  # the one before, back
+
+
 def test_ctrl_c_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_over(tmp_path):
     run = tmp_path / "run"
     args = ["train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}"]
@@ -515,6 +539,10 @@ def test_a_diverging_run_is_warned_of_and_its_summary_stays_strict_json(tmp_path
 
     summary = json.loads((run / "summary.json").read_text(), parse_constant=no_constants)
     assert summary["eval/return"] is None and summary["eval/episodes"] == 4
+    # the NaN physics is reset and counted per update: at most one reset per env and high-level step of it
+    # (16 envs x 8 steps), where each row held its chunk's total (4 updates' worth) before
+    resets = pd.read_csv(run / "metrics.csv").query("phase == 'ppo'")["train/nan_resets"]
+    assert resets.sum() > 0 and resets.max() <= 16 * 8
 
 
 def test_a_budget_that_rounds_far_from_its_hl_steps_says_what_it_trains(tmp_path):

@@ -235,9 +235,9 @@ def _check_value_types(argv: list[str]) -> None:
 
 def _check_printed_config(argv: list[str]) -> None:
     """`--cfg job` prints the composed config without calling the job, so evoctl's own checks (ranges, one
-    of, finite) would not run: they run here on the same composition, and a config that training would
-    refuse is refused with its reason rather than printed. Left to Hydra: sweeps, `resume=` (the saved config
-    is the one trained), another config file or search path, and anything that does not compose."""
+    of, finite, the device count) would not run: they run here on the same composition, and a config that
+    training would refuse is refused with its reason rather than printed. Left to Hydra: sweeps, `resume=`
+    (the saved config is the one trained), another config file or search path, and what does not compose."""
     if not any(a in ("--cfg", "-c") for a in argv) or any(
         a in ("-m", "--multirun", "-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir")
         or a.startswith(("--config-name=", "--config-path=", "--config-dir="))
@@ -262,6 +262,10 @@ def _check_printed_config(argv: list[str]) -> None:
     except Exception:  # Hydra's to report, as it would without this check
         return
     try:
+        if isinstance(cfg.get("devices"), int):  # first the count, then the batches it splits, as train_app
+            from evoctl.sharding import make_mesh
+
+            make_mesh(cfg.devices)
         to_train_config(cfg)
     except ValueError as err:
         raise SystemExit(f"evoctl train: invalid config: {err}") from None

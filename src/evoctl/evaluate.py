@@ -162,6 +162,10 @@ def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
         if not matches:
             problems.append(f"runs={pattern}: no such file or directory")
             continue
+        if not literal:  # a glob's files (a sweep's multirun.yaml beside its runs) are not runs it meant
+            if not (matches := [m for m in matches if m.is_dir()]):
+                problems.append(f"runs={pattern}: matches no directory")
+                continue
         for path in matches:
             found = _find_in(path, MAX_SEARCH_DEPTH)
             if not found:

@@ -311,10 +311,49 @@ FAULT_ENV, FAULT_SIGNAL_ENV = "EVOCTL_FAULT_KILL_AFTER_SECTION", "EVOCTL_FAULT_S
 
 def _fault_injection(point: str) -> None:
     """For the resume tests: a signal to this process (EVOCTL_FAULT_SIGNAL, default KILL; INT is a Ctrl-C)
-    at the point EVOCTL_FAULT_KILL_AFTER_SECTION names: "N", right after section N's checkpoint, or
-    "N.ppo", after section N's PPO phase (its metrics written, its checkpoint not)."""
+    at the point EVOCTL_FAULT_KILL_AFTER_SECTION names: "N", right after section N's checkpoint, "N.ppo",
+    after section N's PPO phase (its metrics written, its checkpoint not), or "N.saving", as checkpoint N
+    starts to be written."""
     if os.environ.get(FAULT_ENV) == point:
         os.kill(os.getpid(), signal.Signals[f"SIG{os.environ.get(FAULT_SIGNAL_ENV, 'KILL')}"])
+
+
+class _CtrlC:
+    """Ctrl-C of a training, made safe: raised as KeyboardInterrupt at once, as Python does, except while a
+    checkpoint is written (Orbax's save threads then fail with a hundred lines of tracebacks): there it is
+    raised when the save is complete, and a second Ctrl-C raises at once. A Ctrl-C that Python discards,
+    arriving inside a callback (JAX's GC callback during compilation), is raised at the next `check`.
+    Only the main thread can hold a handler; elsewhere this does nothing."""
+
+    def __init__(self):
+        self.requested, self._deferring, self._previous = False, False, None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+    def _handle(self, signum, frame):
+        again, self.requested = self.requested, True
+        if not self._deferring or again:
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self):
+        self._deferring = True
+        try:
+            yield
+        finally:
+            self._deferring = False
+        self.check()
 
 
 def _run_dir() -> Path:
@@ -635,11 +674,13 @@ def run_training(
     run_dir.mkdir(parents=True, exist_ok=True)
     # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
     # others wait in their first collective), so those jobs train unguarded.
-    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)):
-        return _train_in(cfg, run_dir, on_locked)
+    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)), _CtrlC() as ctrl_c:
+        return _train_in(cfg, run_dir, ctrl_c, on_locked)
 
 
-def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None] | None = None) -> dict:
+def _train_in(
+    cfg: TrainConfig, run_dir: Path, ctrl_c: _CtrlC, on_locked: Callable[[Path], None] | None = None
+) -> dict:
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
     # in each checkpoint; the run's other files are written by process 0 alone.
     primary = jax.process_index() == 0
@@ -774,6 +815,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
 
     with progress:
         for section in range(start, sections):
+            ctrl_c.check()
             alpha_ppo = trainer.alpha(section / sections)
             env_state = state.ppo.env_state.replace(alpha=jnp.float32(alpha_ppo))
             # Each section starts from the placed layout (its alpha and the low level PGPE left are new
@@ -784,7 +826,6 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
             ppo_state = sharding.place_ppo_state(state.ppo.replace(env_state=env_state), trainer.mesh)
             for chunk in trainer.chunk_sizes:
                 t0 = time.perf_counter()
-                nan_before = float(ppo_state.env_state.nan_resets)
                 ppo_state, metrics = trainer.ppo.train_chunk(ppo_state, chunk)
                 jax.block_until_ready(ppo_state)
                 dt = time.perf_counter() - t0
@@ -794,13 +835,11 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 counters["ppo_steps"] += chunk * ppo_batch
                 counters["ppo_sim_steps"] += sim
                 counters["sim_steps"] += sim
-                nan_resets = float(ppo_state.env_state.nan_resets) - nan_before
                 base = {
                     "phase": "ppo",
                     "section": section,
                     "alpha": alpha_ppo,
                     "steps_per_s": sim / dt,
-                    "train/nan_resets": nan_resets,
                     "wall_s": time.perf_counter() - t_run,
                 }
                 rows = _rows(
@@ -817,6 +856,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 returns = [r["train/return"] for r in rows if np.isfinite(r["train/return"])]
                 chunk_return = float(np.mean(returns)) if returns else float("nan")
                 progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
+                ctrl_c.check()
             _fault_injection(f"{section}.ppo")
             pgpe_state = state.pgpe
             if trainer.trainable:
@@ -847,6 +887,7 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 fitness = rows[-1]["train/pgpe/mean_fitness"]
                 ran_ahead = pgpe_phase.compiled_before_first_call()
                 progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
+                ctrl_c.check()
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
@@ -858,7 +899,9 @@ def _train_in(cfg: TrainConfig, run_dir: Path, on_locked: Callable[[Path], None]
                 "config": to_dict(cfg),
                 "alpha_next": trainer.alpha((section + 1) / sections),
             }
-            ckpt.save(section + 1, sharding.to_host(state), meta)
+            with ctrl_c.deferred():  # a Ctrl-C during the save: raised once it is complete
+                _fault_injection(f"{section + 1}.saving")
+                ckpt.save(section + 1, sharding.to_host(state), meta)
             _fault_injection(str(section + 1))
             log.info(
                 "section %d/%d done: %d sim steps, %.0f s",

@@ -283,7 +283,7 @@ class PPO:
 
     def update(self, state: PPOState) -> tuple[PPOState, Metrics]:
         """One PPO iteration: rollout, GAE, SGD epochs, normalizer. Pure: jit it, or use train_chunk."""
-        cfg = self.cfg
+        cfg, state_in = self.cfg, state
         key, key_rollout, key_sgd = jax.random.split(state.key, 3)
         env_state, traj = self.rollout(state, key_rollout)
         returns, return_trace = discounted_returns(state.return_trace, traj.reward, traj.done, cfg.gamma)
@@ -311,6 +311,8 @@ class PPO:
             update_step=state.update_step + 1,
         )
         metrics = {**sgd_metrics, **self._rollout_metrics(traj)}
+        if hasattr(env_state, "nan_resets"):  # the bi-level env's running count: this update's share of it
+            metrics["train/nan_resets"] = env_state.nan_resets - state_in.env_state.nan_resets
         return state, {**metrics, "train/ppo/reward_scale": reward_scale(return_normalizer)}
 
     @functools.partial(jax.jit, static_argnums=(0, 2), donate_argnums=(1,))
