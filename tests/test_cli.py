@@ -43,8 +43,13 @@ def test_train_prints_the_composed_config():
     assert refused.returncode == 1 and refused.stdout == ""
     reason = "ppo.learning_rate must be positive, got -1.0"
     assert refused.stderr.strip() == f"evoctl train: invalid config: {reason}"
-    more = evoctl("train", "devices=4", "--cfg", "job")  # the device count too
-    assert more.returncode == 1 and "devices=4, but this process has 1 local cpu device" in more.stderr
+    short = evoctl("train", "ppo.learning_rate=-1", "-cjob")  # any form argparse takes
+    assert short.returncode == 1 and reason in short.stderr
+    # the device count is the training machine's: a login node printing a GPU job's config has none
+    login = evoctl("train", "devices=4", "--cfg", "job")
+    assert login.returncode == 0 and "devices: 4" in login.stdout
+    hydra = evoctl("train", "ppo.learning_rate=-1", "--cfg", "hydra")  # Hydra's config, not the job's
+    assert hydra.returncode == 0 and "job_logging" in hydra.stdout
 
 
 def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):

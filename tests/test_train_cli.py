@@ -285,8 +285,14 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     ignored = evoctl("train", f"resume={run}", "ppo.learning_rate=0.1", "seed=5", cwd=tmp_path, timeout=120)
     assert ignored.returncode != 0
     assert "these overrides would be ignored: ppo.learning_rate=0.1 seed=5" in ignored.stderr
-    shown = evoctl("train", f"resume={run}", "--cfg", "job", cwd=tmp_path)  # "job": --cfg's, not an override
-    assert shown.returncode == 0 and shown.stdout == (run / "config.yaml").read_text()
+    # the config it goes on with: the saved one, with this command's devices= ("job" is --cfg's, no override)
+    shown = evoctl("train", f"resume={run}", "devices=1", "--cfg", "job", cwd=tmp_path)
+    assert shown.returncode == 0, shown.stderr
+    saved, printed = OmegaConf.load(run / "config.yaml"), OmegaConf.create(shown.stdout)
+    assert printed.devices == 1 and printed.resume == str(run)
+    assert OmegaConf.masked_copy(printed, ["env", "lowlevel", "ppo", "pgpe", "budget", "seed"]) == (
+        OmegaConf.masked_copy(saved, ["env", "lowlevel", "ppo", "pgpe", "budget", "seed"])
+    )
     (run / "summary.json").unlink()
     data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
     data[0].write_bytes(data[0].read_bytes()[:100])
@@ -332,27 +338,34 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     assert "ERROR" not in noted.stderr
 
 
-@pytest.mark.slow
 def test_a_ctrl_c_while_deferred_or_discarded_is_raised_at_the_next_safe_point():
-    handler = signal.getsignal(signal.SIGINT)
-    with train._CtrlC() as ctrl_c:
-        with pytest.raises(KeyboardInterrupt):
-            with ctrl_c.deferred():  # a checkpoint being written
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # a pytest worker may hold another
+    try:
+        with train._CtrlC() as ctrl_c:
+            with pytest.raises(KeyboardInterrupt):
+                with ctrl_c.deferred():  # a checkpoint being written
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.05)
+                    finished = True  # the save goes on to its end
+            assert finished
+        with train._CtrlC() as ctrl_c:
+            try:  # discarded, as Python does with one raised inside a callback (JAX's GC callback)
                 os.kill(os.getpid(), signal.SIGINT)
                 time.sleep(0.05)
-                finished = True  # the save goes on to its end
-        assert finished
-    with train._CtrlC() as ctrl_c:
-        try:  # discarded, as Python does with one raised inside a callback (JAX's GC callback)
+            except KeyboardInterrupt:
+                pass
+            with pytest.raises(KeyboardInterrupt):
+                ctrl_c.check()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's, back
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with train._CtrlC():  # an ignored SIGINT (a job a script started with `&`) stays ignored
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)
-        except KeyboardInterrupt:
-            pass
-        with pytest.raises(KeyboardInterrupt):
-            ctrl_c.check()
-    assert signal.getsignal(signal.SIGINT) is handler  # the one before, back
+    finally:
+        signal.signal(signal.SIGINT, outer)
 
 
+@pytest.mark.slow
 def test_ctrl_c_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_over(tmp_path):
     run = tmp_path / "run"
     args = ["train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}"]

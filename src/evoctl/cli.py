@@ -6,7 +6,10 @@ place that sees a DictConfig: it turns it into the frozen `TrainConfig` before a
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import difflib
+import io
 import logging
 import os
 import re
@@ -233,40 +236,55 @@ def _check_value_types(argv: list[str]) -> None:
                 continue
 
 
+def _hydra_args(argv: list[str]):
+    """The command line as Hydra's own parser reads it (`cfg`, `config_path`, `overrides`...: every form
+    argparse takes, `-cjob` and `-cp=DIR` as well), or None where it refuses it: Hydra's to report."""
+    from hydra._internal.utils import get_args_parser
+
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            return get_args_parser().parse_args(argv)
+    except SystemExit:
+        return None
+
+
+# Overrides under which the composition here is not the job's: another search path, environment variables
+# Hydra sets before the job (interpolations may read them), another mode
+_COMPOSED_ELSEWHERE = ("hydra.searchpath", "hydra.job.env_set", "hydra.mode")
+
+
 def _check_printed_config(argv: list[str]) -> None:
-    """`--cfg job` prints the composed config without calling the job, so evoctl's own checks (ranges, one
-    of, finite, the device count) would not run: they run here on the same composition, and a config that
-    training would refuse is refused with its reason rather than printed. Left to Hydra: sweeps, `resume=`
-    (the saved config is the one trained), another config file or search path, and what does not compose."""
-    if not any(a in ("--cfg", "-c") for a in argv) or any(
-        a in ("-m", "--multirun", "-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir")
-        or a.startswith(("--config-name=", "--config-path=", "--config-dir="))
-        or a.lstrip("+").startswith(("hydra.searchpath", "resume="))
-        for a in argv
+    """`--cfg job` prints the composed config without calling the job, so evoctl's own checks of its values
+    (ranges, one of, finite) would not run: they run here on the same composition, and a config training
+    would refuse is refused with its reason rather than printed. What depends on the machine that trains (the
+    device count, the batches' split over them) is left to it. Left to Hydra: `--cfg hydra` and `all`,
+    sweeps, `resume=` (its saved config: `_resume_overrides`), another config file, search path or
+    environment, and what does not compose or resolve."""
+    args = _hydra_args(argv)
+    if (
+        args is None
+        or args.cfg != "job"
+        or args.multirun
+        or args.config_path
+        or args.config_name
+        or args.config_dir
+        or any(o.lstrip("+~").startswith((*_COMPOSED_ELSEWHERE, "resume=")) for o in args.overrides)
     ):
         return
     from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
 
     from evoctl.config import to_train_config
 
-    overrides = [
-        a
-        for a in argv
-        if not a.startswith("-")
-        and ("=" in a or a.startswith("~"))
-        and not a.lstrip("+~").startswith("hydra")
-    ]
+    overrides = [o for o in args.overrides if not o.lstrip("+~").startswith("hydra")]
     try:
         with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
             cfg = compose(config_name="config", overrides=overrides)
+        values = OmegaConf.to_container(cfg, resolve=True)
     except Exception:  # Hydra's to report, as it would without this check
         return
     try:
-        if isinstance(cfg.get("devices"), int):  # first the count, then the batches it splits, as train_app
-            from evoctl.sharding import make_mesh
-
-            make_mesh(cfg.devices)
-        to_train_config(cfg)
+        to_train_config(values)
     except ValueError as err:
         raise SystemExit(f"evoctl train: invalid config: {err}") from None
 
@@ -357,28 +375,41 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         check_run_dir(run_dir, need_checkpoint=False)  # killed before its first checkpoint: from the start
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
-    ignored = [
-        a
-        for a in argv
-        if not a.startswith("-")
-        and ("=" in a or a.startswith("~"))  # an override: other words are flags' values (--cfg job)
-        and not a.lstrip("+").startswith(("resume=", "hydra.", "devices="))
-    ]
+    args = _hydra_args(argv)
+    overrides = args.overrides if args is not None else [a for a in argv if not a.startswith("-")]
+    ignored = [o for o in overrides if not o.lstrip("+").startswith(("resume=", "hydra.", "devices="))]
     if ignored:
         raise SystemExit(
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
-    cfg_flag = next((i for i, a in enumerate(argv) if a in ("--cfg", "-c")), None)
-    if cfg_flag is not None and argv[cfg_flag + 1 : cfg_flag + 2] == ["job"]:
-        from evoctl.checkpoint import CONFIG_FILE
-
-        # the config the run goes on with is its saved one, not the defaults Hydra would compose
-        print((run_dir / CONFIG_FILE).read_text(), end="")
+    if args is not None and args.cfg == "job":
+        _print_resumed_config(run_dir, overrides, args.package)
         raise SystemExit(0)
+    if args is not None and args.cfg == "all":
+        raise SystemExit(
+            f"evoctl train: resume={resume[-1]} goes on with the run's saved config, which --cfg all would "
+            "not show (Hydra composes the defaults): --cfg job prints it, --cfg hydra Hydra's"
+        )
     rest = [a for a in argv if not a.lstrip("+").startswith("resume=")]
     quoted = _hydra_quoted(str(run_dir))  # a sweep job's directory holds "=" (its overrides)
     return [*rest, f"resume={quoted}", f"hydra.run.dir={quoted}"]
+
+
+def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | None) -> None:
+    """The config a `resume=<run_dir>` goes on with, as `--cfg job` prints one: the saved one, upgraded as
+    training upgrades it, with this command's `devices=` (`-p`: one package of it)."""
+    from omegaconf import OmegaConf
+
+    from evoctl.config import to_dict
+    from evoctl.train import _saved_config
+
+    saved, _ = _saved_config(run_dir)
+    devices = [o.split("=", 1)[1] for o in overrides if o.lstrip("+").startswith("devices=")]
+    value = int(devices[-1]) if devices and devices[-1] != "null" else None  # typed by _check_value_types
+    cfg = OmegaConf.create(to_dict(dataclasses.replace(saved, resume=str(run_dir), devices=value)))
+    node = OmegaConf.select(cfg, package) if package else cfg
+    print(OmegaConf.to_yaml(node).rstrip("\n") if OmegaConf.is_config(node) else node)
 
 
 def _hydra_quoted(value: str) -> str:

@@ -323,13 +323,19 @@ class _CtrlC:
     checkpoint is written (Orbax's save threads then fail with a hundred lines of tracebacks): there it is
     raised when the save is complete, and a second Ctrl-C raises at once. A Ctrl-C that Python discards,
     arriving inside a callback (JAX's GC callback during compilation), is raised at the next `check`.
-    Only the main thread can hold a handler; elsewhere this does nothing."""
+    Only the main thread can hold a handler, and only Python's own is replaced; elsewhere this does nothing.
+    A job of several processes does not defer: a process waiting for the others in the save's collectives
+    while they had stopped would hang."""
 
     def __init__(self):
         self.requested, self._deferring, self._previous = False, False, None
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        # Python's own handler only: an ignored SIGINT (a job started with `&` by a script) stays ignored
+        if (
+            threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        ):
             self._previous = signal.signal(signal.SIGINT, self._handle)
         return self
 
@@ -348,7 +354,7 @@ class _CtrlC:
 
     @contextlib.contextmanager
     def deferred(self):
-        self._deferring = True
+        self._deferring = jax.process_count() == 1
         try:
             yield
         finally:
@@ -915,6 +921,8 @@ def _train_in(
 
     ppo_state = sharding.place_ppo_state(state.ppo, trainer.mesh)  # the layout `evaluate` was compiled for
     result = evaluate(ppo_state, ppo_state.env_state.ll_params, final_alpha, final_key)
+    jax.block_until_ready(result)
+    ctrl_c.check()  # a Ctrl-C dropped during the evaluation: before summary.json marks the run complete
     summary = {
         "env": cfg.env.name,
         "lowlevel": cfg.lowlevel.name,
