@@ -1,6 +1,7 @@
 """Runs the real `evoctl` command, or a script of scripts/, in a subprocess on the CPU (for the CLI tests)."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -8,10 +9,23 @@ from pathlib import Path
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
+def _interruptible() -> list[str]:
+    """What starts a child with SIGINT as a terminal's foreground job has it. A suite run in the background
+    (`make test &`, a CI runner's non-interactive shell) starts its processes with SIGINT ignored, which
+    evoctl keeps ignored, so the Ctrl-C tests would see their runs go on to the end: there GNU env resets it
+    (a `preexec_fn` would fork a multithreaded JAX process)."""
+    return ["env", "--default-signal=INT"] if signal.getsignal(signal.SIGINT) is signal.SIG_IGN else []
+
+
 def run_python(*args, cwd=None, env_extra=None, timeout=600) -> subprocess.CompletedProcess:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
     return subprocess.run(
-        [sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+        [*_interruptible(), sys.executable, *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 

@@ -293,6 +293,15 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     assert OmegaConf.masked_copy(printed, ["env", "lowlevel", "ppo", "pgpe", "budget", "seed"]) == (
         OmegaConf.masked_copy(saved, ["env", "lowlevel", "ppo", "pgpe", "budget", "seed"])
     )
+    package = evoctl("train", f"resume={run}", "--cfg", "job", "-p", "ppo", cwd=tmp_path)
+    assert package.returncode == 0 and package.stdout.startswith("# @package ppo\n"), package.stderr
+    assert OmegaConf.create(package.stdout) == saved.ppo
+    for bad, message in [
+        ("devices=0", "invalid config: devices must be"),
+        ("devices=${oc.env:EVOCTL_UNSET_VAR}", "devices=${oc.env:EVOCTL_UNSET_VAR}: "),
+    ]:
+        printed = evoctl("train", f"resume={run}", bad, "--cfg", "job", cwd=tmp_path)
+        assert printed.returncode == 1 and message in printed.stderr and "Traceback" not in printed.stderr
     (run / "summary.json").unlink()
     data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
     data[0].write_bytes(data[0].read_bytes()[:100])
@@ -319,6 +328,10 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
         "(checkpoint: [32, 32]), ppo.learning_rate=0.01 (checkpoint: " in changed.stderr
     )
     assert "does not restore" not in changed.stderr
+    shown = evoctl(
+        "train", f"resume={run}", "--cfg", "job", cwd=tmp_path
+    )  # not printed as what it goes on with
+    assert shown.returncode == 1 and "is not the config checkpoint 1 was trained with" in shown.stderr
     assert checkpoint.complete_steps(run) == [1] and (run / "versions.json").read_text() == versions
     (run / "config.yaml").write_text(saved_config)
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
@@ -348,6 +361,17 @@ def test_a_ctrl_c_while_deferred_or_discarded_is_raised_at_the_next_safe_point()
                     time.sleep(0.05)
                     finished = True  # the save goes on to its end
             assert finished
+        with train._CtrlC() as ctrl_c:
+            reached = []
+            with pytest.raises(KeyboardInterrupt):
+                with ctrl_c.deferred():
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.05)
+                    reached.append("first deferred")
+                    os.kill(os.getpid(), signal.SIGINT)  # a second one: at once, the save cut short
+                    time.sleep(0.05)
+                    reached.append("after the second")
+            assert reached == ["first deferred"]
         with train._CtrlC() as ctrl_c:
             try:  # discarded, as Python does with one raised inside a callback (JAX's GC callback)
                 os.kill(os.getpid(), signal.SIGINT)

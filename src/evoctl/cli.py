@@ -46,8 +46,8 @@ def _train(argv: list[str]) -> None:
     _check_group_choices(argv)
     _check_value_types(argv)
     _check_output_dirs(argv)
+    register_schemas()  # before the compositions of --cfg job's checks
     argv = _resume_overrides(argv)
-    register_schemas()
     _check_printed_config(argv)
 
     @hydra.main(config_path=config_dir(), config_name="config", version_base="1.3")
@@ -242,8 +242,8 @@ def _hydra_args(argv: list[str]):
     from hydra._internal.utils import get_args_parser
 
     try:
-        with contextlib.redirect_stderr(io.StringIO()):
-            return get_args_parser().parse_args(argv)
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            return get_args_parser().parse_args(argv)  # --help, --version: Hydra prints them
     except SystemExit:
         return None
 
@@ -376,17 +376,19 @@ def _resume_overrides(argv: list[str]) -> list[str]:
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     args = _hydra_args(argv)
-    overrides = args.overrides if args is not None else [a for a in argv if not a.startswith("-")]
+    if args is None:  # a command line Hydra's parser refuses: its usage error, not a guess at the overrides
+        return argv
+    overrides = args.overrides
     ignored = [o for o in overrides if not o.lstrip("+").startswith(("resume=", "hydra.", "devices="))]
     if ignored:
         raise SystemExit(
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
-    if args is not None and args.cfg == "job":
+    if args.cfg == "job":
         _print_resumed_config(run_dir, overrides, args.package)
         raise SystemExit(0)
-    if args is not None and args.cfg == "all":
+    if args.cfg == "all":
         raise SystemExit(
             f"evoctl train: resume={resume[-1]} goes on with the run's saved config, which --cfg all would "
             "not show (Hydra composes the defaults): --cfg job prints it, --cfg hydra Hydra's"
@@ -398,17 +400,41 @@ def _resume_overrides(argv: list[str]) -> list[str]:
 
 def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | None) -> None:
     """The config a `resume=<run_dir>` goes on with, as `--cfg job` prints one: the saved one, upgraded as
-    training upgrades it, with this command's `devices=` (`-p`: one package of it)."""
+    training upgrades it, with this command's `devices=` (`-p`: one package of it, as Hydra selects it).
+    Refused as training would refuse it: a config.yaml edited since its last checkpoint, a bad `devices=`."""
+    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
+    from evoctl import checkpoint
     from evoctl.config import to_dict
-    from evoctl.train import _saved_config
+    from evoctl.train import _check_checkpoint_config, _checkpoint_meta, _saved_config
 
     saved, _ = _saved_config(run_dir)
-    devices = [o.split("=", 1)[1] for o in overrides if o.lstrip("+").startswith("devices=")]
-    value = int(devices[-1]) if devices and devices[-1] != "null" else None  # typed by _check_value_types
-    cfg = OmegaConf.create(to_dict(dataclasses.replace(saved, resume=str(run_dir), devices=value)))
-    node = OmegaConf.select(cfg, package) if package else cfg
+    latest = checkpoint.latest_step(run_dir)
+    meta = _checkpoint_meta(run_dir, latest) if latest else None
+    if meta is not None:
+        _check_checkpoint_config(saved, meta, run_dir, latest)
+    devices = [o for o in overrides if o.lstrip("+").startswith("devices=")][-1:]
+    value = None
+    if devices:  # the value as training's composition types it (quotes, interpolations)
+        try:
+            with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+                value = OmegaConf.to_container(compose(config_name="config", overrides=devices), resolve=True)
+            value = value["devices"]
+        except Exception as err:  # Hydra's or OmegaConf's: a value that does not compose, type or resolve
+            raise SystemExit(f"evoctl train: {devices[0]}: {checkpoint.brief_error(err)}") from None
+    try:  # then training's own checks
+        cfg = OmegaConf.create(to_dict(dataclasses.replace(saved, resume=str(run_dir), devices=value)))
+    except ValueError as err:
+        raise SystemExit(f"evoctl train: invalid config: {err}") from None
+    if package in (None, "_global_"):
+        node = cfg
+    else:
+        node = OmegaConf.select(cfg, package)
+        if node is None:
+            raise SystemExit(f"evoctl train: package '{package}' not found in config")
+        if OmegaConf.is_config(node):
+            print(f"# @package {package}")
     print(OmegaConf.to_yaml(node).rstrip("\n") if OmegaConf.is_config(node) else node)
 
 
