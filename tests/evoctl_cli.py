@@ -9,18 +9,24 @@ from pathlib import Path
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
+# A suite run in the background (`make test &`, a CI runner's non-interactive shell) starts its processes with
+# SIGINT ignored, which evoctl keeps ignored, so the Ctrl-C tests would see their runs go on to the end: there
+# each child resets it and execs the interpreter (a `preexec_fn` would fork a multithreaded JAX process)
+_DEFAULT_SIGINT = [
+    "-c",
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+    "os.execv(sys.executable, [sys.executable, *sys.argv[1:]])",
+]
+
+
 def _interruptible() -> list[str]:
-    """What starts a child with SIGINT as a terminal's foreground job has it. A suite run in the background
-    (`make test &`, a CI runner's non-interactive shell) starts its processes with SIGINT ignored, which
-    evoctl keeps ignored, so the Ctrl-C tests would see their runs go on to the end: there GNU env resets it
-    (a `preexec_fn` would fork a multithreaded JAX process)."""
-    return ["env", "--default-signal=INT"] if signal.getsignal(signal.SIGINT) is signal.SIG_IGN else []
+    return _DEFAULT_SIGINT if signal.getsignal(signal.SIGINT) is signal.SIG_IGN else []
 
 
 def run_python(*args, cwd=None, env_extra=None, timeout=600) -> subprocess.CompletedProcess:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
     return subprocess.run(
-        [*_interruptible(), sys.executable, *args],
+        [sys.executable, *_interruptible(), *args],
         cwd=cwd,
         env=env,
         capture_output=True,

@@ -64,3 +64,13 @@ def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):
     refused = evoctl("train", "budget=tiny")  # refused before any work
     assert refused.returncode != 0
     assert "no budget 'tiny'; the budget options: paper, small, smoke" in refused.stderr
+
+
+def test_overrides_put_back_stay_in_one_run_of_words():
+    """Hydra's parser refuses an override after a flag: a resume's or relaunch's words join the others."""
+    from evoctl.cli import _with_overrides
+
+    drop, new = ("resume=", "hydra.sweep.dir="), ["resume=auto", "hydra.sweep.dir=S"]
+    assert _with_overrides(["seed=0,1", "-m"], drop, new) == ["seed=0,1", *new, "-m"]
+    assert _with_overrides(["-m", "a=1", "hydra.sweep.dir=x", "b=2"], drop, new) == ["-m", "a=1", "b=2", *new]
+    assert _with_overrides(["resume=X", "--cfg", "job"], drop, new) == ["--cfg", "job", *new]

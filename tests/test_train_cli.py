@@ -296,13 +296,14 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     package = evoctl("train", f"resume={run}", "--cfg", "job", "-p", "ppo", cwd=tmp_path)
     assert package.returncode == 0 and package.stdout.startswith("# @package ppo\n"), package.stderr
     assert OmegaConf.create(package.stdout) == saved.ppo
+    (run / "summary.json").unlink()  # no longer complete: a resume would train, and check its batches
     for bad, message in [
         ("devices=0", "invalid config: devices must be"),
+        ("devices=7", "must be divisible by the device count 7"),  # the saved batches, as the resume checks
         ("devices=${oc.env:EVOCTL_UNSET_VAR}", "devices=${oc.env:EVOCTL_UNSET_VAR}: "),
     ]:
         printed = evoctl("train", f"resume={run}", bad, "--cfg", "job", cwd=tmp_path)
         assert printed.returncode == 1 and message in printed.stderr and "Traceback" not in printed.stderr
-    (run / "summary.json").unlink()
     data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
     data[0].write_bytes(data[0].read_bytes()[:100])
 

@@ -248,6 +248,16 @@ def _hydra_args(argv: list[str]):
         return None
 
 
+def _with_overrides(argv: list[str], drop: tuple[str, ...], new: list[str]) -> list[str]:
+    """`argv` less the overrides that start with `drop`, and `new` right after its other overrides: Hydra's
+    parser takes them as one run of words (`seed=0,1 -m resume=auto` is refused), so not after a flag."""
+    args = _hydra_args(argv)
+    kept = [a for a in argv if not a.lstrip("+").startswith(drop)]
+    others = {o for o in (args.overrides if args is not None else []) if not o.lstrip("+").startswith(drop)}
+    at = max((i + 1 for i, a in enumerate(kept) if a in others), default=len(kept))
+    return [*kept[:at], *new, *kept[at:]]
+
+
 # Overrides under which the composition here is not the job's: another search path, environment variables
 # Hydra sets before the job (interpolations may read them), another mode
 _COMPOSED_ELSEWHERE = ("hydra.searchpath", "hydra.job.env_set", "hydra.mode")
@@ -316,8 +326,9 @@ def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -
         resume = shlex.quote(str(run_dir))
         return f"evoctl train: interrupted {done}; go on with: evoctl train resume={resume}"
     sweep = _hydra_quoted(str(Path(sweep_dir).resolve()))
-    again = [a for a in argv if not a.lstrip("+").startswith(("resume=", "hydra.sweep.dir="))]
-    again += ["resume=auto", f"hydra.sweep.dir={sweep}"]
+    again = _with_overrides(
+        argv, ("resume=", "hydra.sweep.dir="), ["resume=auto", f"hydra.sweep.dir={sweep}"]
+    )
     return (
         f"evoctl train: interrupted {run_dir} {done}; to go on with the sweep (this job and the ones not "
         f"run yet), relaunch it with resume=auto: evoctl train {shlex.join(again)}"
@@ -393,9 +404,8 @@ def _resume_overrides(argv: list[str]) -> list[str]:
             f"evoctl train: resume={resume[-1]} goes on with the run's saved config, which --cfg all would "
             "not show (Hydra composes the defaults): --cfg job prints it, --cfg hydra Hydra's"
         )
-    rest = [a for a in argv if not a.lstrip("+").startswith("resume=")]
     quoted = _hydra_quoted(str(run_dir))  # a sweep job's directory holds "=" (its overrides)
-    return [*rest, f"resume={quoted}", f"hydra.run.dir={quoted}"]
+    return _with_overrides(argv, ("resume=",), [f"resume={quoted}", f"hydra.run.dir={quoted}"])
 
 
 def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | None) -> None:
@@ -407,11 +417,14 @@ def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | No
 
     from evoctl import checkpoint
     from evoctl.config import to_dict
+    from evoctl.sharding import batch_sizes, check_divisible
     from evoctl.train import _check_checkpoint_config, _checkpoint_meta, _saved_config
 
     saved, _ = _saved_config(run_dir)
-    latest = checkpoint.latest_step(run_dir)
-    meta = _checkpoint_meta(run_dir, latest) if latest else None
+    latest = checkpoint.latest_step(run_dir) or 0
+    # a complete run is not resumed ("nothing to do"): nothing to refuse
+    complete = latest >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file()
+    meta = _checkpoint_meta(run_dir, latest) if latest and not complete else None
     if meta is not None:
         _check_checkpoint_config(saved, meta, run_dir, latest)
     devices = [o for o in overrides if o.lstrip("+").startswith("devices=")][-1:]
@@ -423,8 +436,10 @@ def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | No
             value = value["devices"]
         except Exception as err:  # Hydra's or OmegaConf's: a value that does not compose, type or resolve
             raise SystemExit(f"evoctl train: {devices[0]}: {checkpoint.brief_error(err)}") from None
-    try:  # then training's own checks
+    try:  # then training's own checks, and a given count against the saved batches (train.py's)
         cfg = OmegaConf.create(to_dict(dataclasses.replace(saved, resume=str(run_dir), devices=value)))
+        if value is not None and not complete:
+            check_divisible(value, batch_sizes(saved))
     except ValueError as err:
         raise SystemExit(f"evoctl train: invalid config: {err}") from None
     if package in (None, "_global_"):
