@@ -329,9 +329,8 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
         "(checkpoint: [32, 32]), ppo.learning_rate=0.01 (checkpoint: " in changed.stderr
     )
     assert "does not restore" not in changed.stderr
-    shown = evoctl(
-        "train", f"resume={run}", "--cfg", "job", cwd=tmp_path
-    )  # not printed as what it goes on with
+    # nor printed as the config it goes on with
+    shown = evoctl("train", f"resume={run}", "--cfg", "job", cwd=tmp_path)
     assert shown.returncode == 1 and "is not the config checkpoint 1 was trained with" in shown.stderr
     assert checkpoint.complete_steps(run) == [1] and (run / "versions.json").read_text() == versions
     (run / "config.yaml").write_text(saved_config)

@@ -418,15 +418,13 @@ def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | No
     from evoctl import checkpoint
     from evoctl.config import to_dict
     from evoctl.sharding import batch_sizes, check_divisible
-    from evoctl.train import _check_checkpoint_config, _checkpoint_meta, _saved_config
+    from evoctl.train import _checked_meta, _is_complete, _saved_config
 
     saved, _ = _saved_config(run_dir)
     latest = checkpoint.latest_step(run_dir) or 0
-    # a complete run is not resumed ("nothing to do"): nothing to refuse
-    complete = latest >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file()
-    meta = _checkpoint_meta(run_dir, latest) if latest and not complete else None
-    if meta is not None:
-        _check_checkpoint_config(saved, meta, run_dir, latest)
+    complete = _is_complete(run_dir, saved, latest)  # not resumed ("nothing to do"): nothing to refuse
+    if not complete:
+        _checked_meta(saved, run_dir, latest)
     devices = [o for o in overrides if o.lstrip("+").startswith("devices=")][-1:]
     value = None
     if devices:  # the value as training's composition types it (quotes, interpolations)

@@ -483,6 +483,20 @@ def _check_checkpoint_config(saved: TrainConfig, meta: dict, run_dir: Path, step
         )
 
 
+def _is_complete(run_dir: Path, saved: TrainConfig, step: int) -> bool:
+    """Checkpoint `step` is the last section's and the summary is written: a resume has nothing to do."""
+    return step >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file()
+
+
+def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
+    """Checkpoint `step`'s meta, once `_check_checkpoint_config` has found config.yaml (`saved`) its config;
+    None for step 0 (no checkpoint yet) or a meta that does not read."""
+    meta = _checkpoint_meta(run_dir, step) if step else None
+    if meta is not None:
+        _check_checkpoint_config(saved, meta, run_dir, step)
+    return meta
+
+
 def _config_differences(
     cfg: TrainConfig, other: TrainConfig, label: str, skip: set[str] = frozenset()
 ) -> list[str]:
@@ -703,12 +717,10 @@ def _train_in(
         start = latest or 0
         if cfg.resume == AUTO_RESUME:
             _check_same_run(cfg, saved, run_dir, added)
-        if start >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file():
+        if _is_complete(run_dir, saved, start):
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / checkpoint.SUMMARY_FILE).read_text())
-        meta = _checkpoint_meta(run_dir, start) if start else None
-        if meta is not None:
-            _check_checkpoint_config(saved, meta, run_dir, start)
+        meta = _checked_meta(saved, run_dir, start)
         cfg = dataclasses.replace(saved, resume=cfg.resume, devices=cfg.devices)  # devices: this machine's
         if not start:
             log.info("%s has no checkpoint yet: training it from the start, with its saved config", run_dir)
