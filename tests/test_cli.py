@@ -1,6 +1,6 @@
-"""The `evoctl` entry point: envs table, help, unknown commands."""
+"""The `evoctl` entry point: envs table, help, unknown commands, a bad value refused before JAX loads."""
 
-from evoctl_cli import run_evoctl
+from evoctl_cli import run_evoctl, run_python
 
 from evoctl.envs import env_names
 
@@ -74,3 +74,30 @@ def test_overrides_put_back_stay_in_one_run_of_words():
     assert _with_overrides(["seed=0,1", "-m"], drop, new) == ["seed=0,1", *new, "-m"]
     assert _with_overrides(["-m", "a=1", "hydra.sweep.dir=x", "b=2"], drop, new) == ["-m", "a=1", "b=2", *new]
     assert _with_overrides(["resume=X", "--cfg", "job"], drop, new) == ["--cfg", "job", *new]
+
+
+# `evoctl train` with a bad value, run as `python -m evoctl` is, then which heavy modules it imported
+_LOADED_AFTER_TRAIN = """
+import runpy, sys
+sys.argv = ["evoctl", "train", *sys.argv[1:]]
+try:
+    runpy.run_module("evoctl", run_name="__main__")
+except SystemExit as exit:  # the refusal's message is its code
+    print(exit.code, file=sys.stderr)
+    print("LOADED", exit.code != 0, sorted(m for m in ("jax", "brax", "mujoco", "orbax") if m in sys.modules))
+"""
+
+
+def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
+    """The config's checks (Hydra's schema, then TrainConfig's) import no JAX, MJX or Orbax: the refusal of
+    a bad value takes about a second, not the five it takes to import them."""
+    light = run_python("-c", "import sys, evoctl.cli, evoctl.config; print(sorted(sys.modules))")
+    assert light.returncode == 0, light.stderr
+    assert not {"jax", "brax", "mujoco", "orbax", "flax"} & set(eval(light.stdout))
+    for bad in ("pgpe.pop_size=3", "ppo.num_minibatches=3", "env.kp=-1", "seed=-1", "pgpe.optimizer=lion"):
+        args = ["budget=smoke", "env=reacher1d", bad, f"hydra.run.dir={tmp_path / 'run'}"]
+        result = run_python("-c", _LOADED_AFTER_TRAIN, *args)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert "evoctl train: invalid config: " in result.stderr, (bad, result.stderr[-2000:])
+        assert "LOADED True []" in result.stdout, (bad, result.stdout)
+    assert not (tmp_path / "run").exists()

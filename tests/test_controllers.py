@@ -10,6 +10,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from evoctl.catalog import LOWLEVEL_NAMES  # noqa: E402
 from evoctl.controllers import (  # noqa: E402
     CONTROLLERS,
     ControllerState,
@@ -54,6 +55,7 @@ def test_registry_holds_the_ten_controllers_of_the_spec():
         "mlp_error",
         "mlp_target",
     ]
+    assert tuple(controller_names()) == LOWLEVEL_NAMES  # what lowlevel= is checked against, before JAX
     for name in CONTROLLERS:
         controller = build_controller(name, JOINTS, OBS_SIZE)
         assert controller.name == name

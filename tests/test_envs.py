@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from brax.io import mjcf
 
+from evoctl.catalog import BRAX_TASK_NAMES, ENV_OPTIONS
 from evoctl.envs import EPISODE_SIM_STEPS, REGISTRY, SIM_DT, env_names, make_env
+from evoctl.envs.brax_tasks import BRAX_TASKS
 from evoctl.envs.reacher1d import ASSETS
 
 NUM_ENVS, NUM_STEPS = 2, 8
@@ -19,6 +21,9 @@ def test_registry_has_the_14_envs():
         "inverted_double_pendulum", "pusher", "reacher", "swimmer", "walker2d",
         "reacher1d", "safety_reacher", "safety_halfcheetah",
     }  # fmt: skip
+    # what env= and its options are checked against before JAX loads: the registry's, option for option
+    assert {name: entry.options_cls for name, entry in REGISTRY.items()} == ENV_OPTIONS
+    assert set(BRAX_TASKS) == set(BRAX_TASK_NAMES)
 
 
 _ROLLOUTS = {}

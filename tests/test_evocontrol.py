@@ -115,13 +115,6 @@ def test_checkpoint_holds_both_policies_and_the_pgpe_state(evocontrol_run):
     assert np.abs(np.asarray(state.pgpe.center) - np.asarray(initial)).max() > 1e-3  # PGPE moved it
 
 
-def test_baselines_skip_the_pgpe_phase(tmp_path):
-    summary = run_training(tiny_config(lowlevel="pd"), tmp_path)
-    with (tmp_path / "metrics.csv").open() as f:
-        phases = {r["phase"] for r in csv.DictReader(f)}
-    assert phases == {"ppo"} and summary["pgpe_sim_steps"] == 0 and summary["final_alpha"] == 1.0
-
-
 @pytest.mark.parametrize(
     "lowlevel, budget, expected",
     [
@@ -164,15 +157,19 @@ def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_where_it_ca
     assert not ahead._thread.is_alive()  # closed: the thread ends once its phases are compiled
 
 
-def test_the_ppo_chunks_split_the_same_updates_bit_for_bit(tmp_path):
-    """budget.ppo_chunks only splits a section's PPO updates between progress reports (eval pools runs that
-    differ in it as seeds of one method): 1 chunk of 4 updates and 2 of 2 end in the same checkpoint."""
+def test_baselines_skip_the_pgpe_phase_and_the_ppo_chunks_split_the_same_updates_bit_for_bit(tmp_path):
+    """A baseline (pd) trains PPO only, at alpha 1. budget.ppo_chunks only splits a section's PPO updates
+    between progress reports (eval pools runs that differ in it as seeds of one method): 1 chunk of 4
+    updates and 2 of 2 end in the same checkpoint."""
     runs = []
     for chunks in (1, 2):
         cfg = tiny_config(lowlevel="pd")
         cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, ppo_chunks=chunks))
         assert Trainer(cfg).chunk_sizes == [4 // chunks] * chunks
-        run_training(cfg, tmp_path / f"chunks{chunks}")
+        summary = run_training(cfg, tmp_path / f"chunks{chunks}")
+        with (tmp_path / f"chunks{chunks}" / "metrics.csv").open() as f:
+            phases = {r["phase"] for r in csv.DictReader(f)}
+        assert phases == {"ppo"} and summary["pgpe_sim_steps"] == 0 and summary["final_alpha"] == 1.0
         runs.append(checkpoint.restore_leaves(tmp_path / f"chunks{chunks}", 2))
     assert runs[0].keys() == runs[1].keys()
     for key in runs[0]:

@@ -1,12 +1,33 @@
 """scripts/gpu_bench.sh, dry-run on the CPU at test sizes: the device call it is written for is scarce, so
 every step must run there the first time, and $OUT must hold at most the 8 files the device machine returns.
+Its first step is `scripts/bench.py --smoke`, whose figures are checked here too (one run of the bench, not
+two).
 
 Its own file: `make test` hands files to its two workers, and this one takes minutes.
 """
 
+import json
 import tarfile
 
 from evoctl_cli import run_gpu_script
+
+
+def _check_bench(result: dict, table: str) -> None:
+    """bench.py's JSON and table of the smoke sizes: every figure reported, the ratios and shares sane."""
+    assert result["env"] == "reacher1d"
+    assert result["environment"]["packages"]["jax"] == result["jax"]
+    assert result["environment"]["packages"]["mujoco-mjx"]
+    for name in ("raw_pgpe_batch", "pgpe_phase", "raw_ppo_batch", "ppo_rollouts", "ppo_phase"):
+        assert result[name]["sim_steps_per_s"] > 0 and result[name]["compile_s"] > 0, name
+    assert result["pgpe_phase"]["batch"] == result["raw_pgpe_batch"]["batch"] == 32
+    assert 0 < result["pgpe_ratio"] and 0 < result["ppo_ratio"]
+    # The rollouts are part of the PPO phase, so they take a share of its time (with timing noise around 1).
+    # (a chunk that compiled on every call, its state handed back in another layout, made it 0.1%)
+    assert 0.05 < result["ppo_rollout_share"] < 1.5
+    assert "PGPE / raw" in table and "PPO / raw" in table and "| PGPE phase | 32 |" in table
+    assert "| PPO rollouts alone | 32 |" in table
+    # reacher1d's episodes (63 high-level steps) outlast the smoke's 2 rollouts of 10: no auto-reset
+    assert result["ppo_rollouts"]["dones_per_hl_step"] == result["ppo_rollouts"]["hl_steps_with_a_done"] == 0
 
 
 def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
@@ -30,9 +51,17 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     assert "bench_reacher1d_profile.md" in returned and "bench_reacher1d_variants.md" in returned
     steps = (out / "steps.txt").read_text()
     assert "bench: rc 0" in steps and "train_warm: rc 0" in steps and '"wall_s"' in steps
-    variants = (out / "bench_reacher1d_variants.md").read_text()
-    assert "unroll=2" in variants and "start_pool=false" in variants
     with tarfile.open(out / "gpu_bench.tgz") as tgz:
         names = tgz.getnames()
-    assert "./runs/reacher1d-mlp-seed0/summary.json" in names and "./bench_reacher1d.json" in names
+        bench, variants = (
+            json.load(tgz.extractfile(f"./bench_reacher1d{suffix}.json")) for suffix in ("", "_variants")
+        )
+    assert "./runs/reacher1d-mlp-seed0/summary.json" in names
     assert not any("checkpoints" in name or "_trace" in name for name in names)
+    _check_bench(bench, (out / "bench_reacher1d.md").read_text())
+    # the A/B step: the PPO phase with the scan unrolled and without the start pool, beside the plain one
+    table = (out / "bench_reacher1d_variants.md").read_text()
+    assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"] is None  # --no-raw --no-pgpe
+    for variant in ("unroll=2", "start_pool=false"):
+        assert variants["ppo_variants"][variant]["ppo_phase"]["sim_steps_per_s"] > 0, variant
+        assert f"| PPO phase, {variant} | 32 |" in table, table

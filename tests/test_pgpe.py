@@ -8,6 +8,7 @@ import pytest
 from evojax.algo.pgpe import PGPE
 
 from evoctl.algos import pgpe
+from evoctl.algos.configs import CENTER_OPTIMIZER_NAMES
 
 NUM_PARAMS = 10
 X_STAR = jnp.linspace(-1.5, 1.5, NUM_PARAMS) + 0.25  # |X_STAR| = 3.13
@@ -25,6 +26,10 @@ def noisy_sphere_fitness(population, key):
 def norm_fitness(population, key):
     del key
     return jnp.sum(population**2, axis=-1)
+
+
+def test_the_center_optimizers_are_the_ones_the_config_accepts():
+    assert tuple(pgpe.CENTER_OPTIMIZERS) == CENTER_OPTIMIZER_NAMES  # pgpe.optimizer=, checked before JAX
 
 
 @pytest.mark.parametrize(

@@ -374,27 +374,6 @@ def test_a_four_device_checkpoint_restores_and_resumes_on_one_device(four_and_on
     assert_close_checkpoints(resume_section_2_on_one_device(run4, root / "resumed"), run1)
 
 
-TWO_PROCESS_TASK = """
-    import json, sys
-    import jax, jax.numpy as jnp, numpy as np
-    from evoctl import sharding
-    joined = sharding.initialize_distributed()
-    sys.path.insert(0, {tests!r})
-    from test_sharding import smoke_config
-    from evoctl.train import Trainer
-
-    trainer = Trainer(smoke_config())
-    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(0)), trainer.mesh)
-    _, metrics = trainer.pgpe_phase(state.pgpe, state.ppo, jnp.float32(0.5))
-    ppo_state, _ = trainer.ppo.train_chunk(state.ppo, 1)
-    print("REPORT " + json.dumps({{
-        "joined": joined, "processes": jax.process_count(), "mesh": trainer.mesh.size,
-        "fitness": np.asarray(metrics["train/pgpe/mean_fitness"]).tolist(),
-        "env_batch": sharding.describe_sharding(ppo_state.env_state.obs),
-    }}))
-"""
-
-
 def run_two_slurm_tasks(script):
     """`script` in two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one job
     step; asserts both exit 0 and returns their stdouts."""
@@ -430,44 +409,48 @@ def run_two_slurm_tasks(script):
     return [out for out, _ in outputs]
 
 
-@pytest.mark.slow
-def test_two_slurm_tasks_join_one_mesh_and_evaluate_one_population():
-    """Two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one job step."""
-    outputs = run_two_slurm_tasks(TWO_PROCESS_TASK.format(tests=os.path.dirname(__file__)))
-    reports = [report_of(out) for out in outputs]
-    for report in reports:
-        assert report["joined"] and report["processes"] == 2 and report["mesh"] == 4
-        # 16 envs over 4 devices of 2 processes: each process holds 2 shards of 4
-        assert report["env_batch"]["devices"] == 4 and report["env_batch"]["shard_shapes"] == [[4, 7]] * 2
-    assert reports[0]["fitness"] == reports[1]["fitness"]
-    # the same generations in this one-device process
-    trainer = Trainer(smoke_config())
-    state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(0)), trainer.mesh)
-    _, metrics = trainer.pgpe_phase(state.pgpe, state.ppo, np.float32(0.5))
-    np.testing.assert_allclose(
-        reports[0]["fitness"], np.asarray(metrics["train/pgpe/mean_fitness"]), rtol=PGPE_RTOL
-    )
-
-
 TWO_PROCESS_RUN = """
     import json, sys
+    import jax
     from evoctl import sharding
-    sharding.initialize_distributed()
+    from evoctl.algos.ppo import PPO
+    joined = sharding.initialize_distributed()
     sys.path.insert(0, {tests!r})
     from test_sharding import smoke_config
     from evoctl.train import run_training
-    print("REPORT " + json.dumps(run_training(smoke_config(), {run_dir!r})))
+
+    after_chunks, train_chunk = [], PPO.train_chunk  # the env batch's layout after every PPO chunk
+
+    def recording_train_chunk(self, state, num_updates):
+        state, metrics = train_chunk(self, state, num_updates)
+        after_chunks.append(sharding.describe_sharding(state.env_state.obs))
+        return state, metrics
+
+    PPO.train_chunk = recording_train_chunk
+    summary = run_training(smoke_config(), {run_dir!r})
+    print("REPORT " + json.dumps({{
+        "joined": joined, "processes": jax.process_count(), "env_batch_after_chunks": after_chunks,
+        "summary": summary,
+    }}))
 """
 
 
 @pytest.mark.slow
-def test_a_two_process_run_writes_its_files_once_and_resumes_in_one_process(four_and_one):
-    """run_training in two processes of one job, both on one run directory: the same run as on one device
-    (to rounding), metrics.csv written once, and its section-1 checkpoint resumes in a one-device process."""
+def test_two_slurm_tasks_join_one_mesh_write_their_run_once_and_it_resumes_in_one_process(four_and_one):
+    """run_training in two processes of 2 CPU devices each, with the variables Slurm gives the tasks of one
+    job step, both on one run directory: one mesh of 4 devices, the same run as on one device (to rounding),
+    metrics.csv written once, and its section-1 checkpoint resumes in a one-device process."""
     root, _, run1, _ = four_and_one
     run2 = root / "two_process"
     outputs = run_two_slurm_tasks(TWO_PROCESS_RUN.format(tests=os.path.dirname(__file__), run_dir=str(run2)))
-    summaries = [report_of(out) for out in outputs]
+    reports = [report_of(out) for out in outputs]
+    for report in reports:
+        assert report["joined"] and report["processes"] == 2
+        # 16 envs over 4 devices of 2 processes, after each of the 2 PPO chunks: each process holds 2 of 4
+        assert len(report["env_batch_after_chunks"]) == 2
+        for obs in report["env_batch_after_chunks"]:
+            assert obs["devices"] == 4 and obs["shard_shapes"] == [[4, 7]] * 2
+    summaries = [report["summary"] for report in reports]
     assert summaries[0] == {**summaries[1], "wall_s": summaries[0]["wall_s"]}
     assert json.loads((run2 / "summary.json").read_text())["eval/return"] == summaries[0]["eval/return"]
     rows2, rows1 = read_rows(run2), read_rows(run1)

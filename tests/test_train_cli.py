@@ -157,12 +157,32 @@ def test_resume_of_a_run_whose_config_is_empty_or_a_list_says_so(tmp_path, text)
     assert (run / "config.yaml").read_text() == text and not (run / "checkpoints").exists()
 
 
+def assert_each_phase_compiled_once(result) -> None:
+    """JAX_LOG_COMPILES output: train_chunk, pgpe_phase and evaluate compiled once each, none again on the
+    main thread after compiling ahead."""
+    assert result.returncode == 0, result.stderr[-3000:]
+    output = result.stderr + result.stdout
+    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
+        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
+    assert "compiling it again" not in output  # no fallback from the phases compiled ahead
+
+
+# the compilations are counted where they happen: the persistent cache off
+COUNT_COMPILES = {"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""}
+
+
 @pytest.mark.slow
 def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path):
-    args = [*SMOKE, "lowlevel=mlp", "budget.sections=3", "seed=5"]
+    """A run killed after section 1's PPO phase resumes from checkpoint 1 and ends as the uninterrupted run,
+    bit for bit. Both compile each phase once: a jitted chunk returned the state laid out as P() where the
+    placed state had P('batch') on a one-device mesh, a new signature, so the second chunk compiled the PPO
+    phase again (21 s of a 123 s paper-scale ant run on an H100); here three sections of three chunks of
+    one update, a PGPE phase between them, and the PGPE phase and the final evaluation, compiled ahead on a
+    worker thread, once each (not again on the main thread), in the run and in its resume."""
+    args = [*SMOKE, "lowlevel=mlp", "budget.sections=3", "budget.ppo_chunks=3", "seed=5"]
     full, killed = tmp_path / "full", tmp_path / "killed"
-    done = evoctl("train", *args, f"hydra.run.dir={full}", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
+    done = evoctl("train", *args, f"hydra.run.dir={full}", cwd=tmp_path, env_extra=COUNT_COMPILES)
+    assert_each_phase_compiled_once(done)
 
     crashed = evoctl(
         "train",
@@ -177,8 +197,9 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
     shutil.copytree(killed / "checkpoints" / "1", killed / "checkpoints" / "2.orbax-checkpoint-tmp-1234")
     assert checkpoint.latest_step(killed) == 1
 
-    resumed = evoctl("train", f"resume={killed}", cwd=tmp_path)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    resumed = evoctl("train", f"resume={killed}", cwd=tmp_path, env_extra=COUNT_COMPILES)
+    assert_each_phase_compiled_once(resumed)
+    assert "resuming" in resumed.stderr + resumed.stdout
     assert checkpoint.complete_steps(killed) == [1, 2, 3]
     assert_same_checkpoint(full, killed, 3)
     summary_full = json.loads((full / "summary.json").read_text())
@@ -517,45 +538,6 @@ def test_resume_of_a_run_cannot_be_swept(tmp_path):
     swept = evoctl("train", "-m", "seed=0,1", f"resume={tmp_path}", cwd=tmp_path, timeout=120)
     assert swept.returncode != 0 and "cannot be swept" in swept.stderr and "resume=auto" in swept.stderr
     assert "Traceback" not in swept.stderr
-
-
-def assert_each_phase_compiled_once(result) -> None:
-    """JAX_LOG_COMPILES output: train_chunk, pgpe_phase and evaluate compiled once each, none again on the
-    main thread after compiling ahead."""
-    assert result.returncode == 0, result.stderr[-3000:]
-    output = result.stderr + result.stdout
-    for phase in ("train_chunk", "pgpe_phase", "evaluate"):
-        assert output.count(f"Finished XLA compilation of jit({phase})") == 1, phase
-    assert "compiling it again" not in output  # no fallback from the phases compiled ahead
-
-
-def test_the_ppo_phase_compiles_once_per_chunk_size(tmp_path):
-    """A jitted chunk returned the state laid out as P() where the placed state had P('batch') on a
-    one-device mesh: a new signature, so the second chunk compiled the PPO phase again (21 s of a 123 s
-    paper-scale ant run on an H100). Two sections of four chunks of one size, with a PGPE phase between
-    them: one compilation; and the PGPE phase and the final evaluation, compiled ahead on a worker thread,
-    once each (not again on the main thread), in a run and in its resume."""
-    result = evoctl(
-        "train",
-        *SMOKE,
-        "lowlevel=mlp",
-        "budget.ppo_chunks=4",
-        f"hydra.run.dir={tmp_path / 'run'}",
-        cwd=tmp_path,
-        env_extra={"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""},
-    )
-    assert_each_phase_compiled_once(result)
-    # the same from a resume at section 1 (its state restored from the checkpoint)
-    shutil.rmtree(tmp_path / "run" / "checkpoints" / "2")
-    (tmp_path / "run" / "summary.json").unlink()
-    resumed = evoctl(
-        "train",
-        f"resume={tmp_path / 'run'}",
-        cwd=tmp_path,
-        env_extra={"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""},
-    )
-    assert_each_phase_compiled_once(resumed)
-    assert "resuming" in resumed.stderr + resumed.stdout
 
 
 def test_a_diverging_run_is_warned_of_and_its_summary_stays_strict_json(tmp_path):

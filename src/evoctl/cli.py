@@ -54,20 +54,22 @@ def _train(argv: list[str]) -> None:
     def train_app(cfg):
         from hydra.core.hydra_config import HydraConfig
 
-        from evoctl.checkpoint import CONFIG_FILE
         from evoctl.config import AUTO_RESUME, to_train_config
-        from evoctl.train import run_training
 
-        enable_compilation_cache()
         # "Unable to initialize backend 'tpu'" at INFO on every machine without one, before any refusal
         logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
-
-        from evoctl.sharding import make_mesh, make_train_mesh
-
         try:
-            if isinstance(cfg.get("devices"), int):  # first the count, then the batches it splits
-                make_mesh(cfg.devices)
-            train_cfg = to_train_config(cfg)
+            try:  # the config's own checks need no JAX: a bad value is refused before it loads
+                train_cfg = to_train_config(cfg)
+            except ValueError:
+                if isinstance(cfg.get("devices"), int):  # first the count, then the batches it splits
+                    from evoctl.sharding import make_mesh
+
+                    make_mesh(cfg.devices)
+                raise
+            from evoctl.checkpoint import CONFIG_FILE
+            from evoctl.sharding import make_mesh, make_train_mesh
+
             # more devices than this machine has, or batches its devices do not split: say so before any work.
             # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices);
             # resume=auto in a directory without a run is a fresh run
@@ -81,6 +83,9 @@ def _train(argv: list[str]) -> None:
         except ValueError as err:
             _discard_unused_run_dir()
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
+        enable_compilation_cache()
+        from evoctl.train import run_training
+
         try:
             run_training(train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir))
         except KeyboardInterrupt:
@@ -416,8 +421,7 @@ def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | No
     from omegaconf import OmegaConf
 
     from evoctl import checkpoint
-    from evoctl.config import to_dict
-    from evoctl.sharding import batch_sizes, check_divisible
+    from evoctl.config import batch_sizes, check_divisible, to_dict
     from evoctl.train import _checked_meta, _is_complete, _saved_config
 
     saved, _ = _saved_config(run_dir)

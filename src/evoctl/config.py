@@ -18,10 +18,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from evoctl.algos.pgpe import PGPEConfig
-from evoctl.algos.ppo import PPOConfig
-from evoctl.envs import SUBSTEPS, make_options
-from evoctl.sharding import batch_sizes, check_devices, check_divisible
+from evoctl.algos.configs import PGPEConfig, PPOConfig
+from evoctl.catalog import LOWLEVEL_NAMES, SUBSTEPS, make_options
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
 SEED_LIMIT = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits (without x64): seed and seed + 2**32 alias
@@ -57,10 +55,8 @@ class LowLevelConfig:
     name: str = "mlp"
 
     def __post_init__(self):
-        from evoctl.controllers import CONTROLLERS
-
-        if self.name not in CONTROLLERS:
-            raise ValueError(f"unknown lowlevel {self.name!r}; valid: {', '.join(sorted(CONTROLLERS))}")
+        if self.name not in LOWLEVEL_NAMES:
+            raise ValueError(f"unknown lowlevel {self.name!r}; valid: {', '.join(sorted(LOWLEVEL_NAMES))}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,6 +142,28 @@ class TrainConfig:
         (the paper's 1M / 8 / 10240 = 12.2 gives 12), at least one."""
         ppo_steps = self.budget.hl_steps * (SUBSTEPS / substeps) / self.budget.sections
         return max(1, round(ppo_steps / self.ppo.batch_size))
+
+
+def check_devices(devices: int | None) -> None:
+    """Raises ValueError unless `devices` is a positive int or None."""
+    if devices is not None and (isinstance(devices, bool) or not isinstance(devices, int) or devices <= 0):
+        raise ValueError(f"devices must be a positive int or null (all local devices), got {devices!r}")
+
+
+def check_divisible(count: int, sizes: dict[str, int]) -> None:
+    """Raises ValueError naming every config field in `sizes` ({"ppo.num_envs": 1024, ...}) that `count`
+    devices do not divide."""
+    bad = [f"{name}={size}" for name, size in sizes.items() if size % count]
+    if bad:
+        raise ValueError(
+            f"{' and '.join(bad)} must be divisible by the device count {count} (devices=, or every local "
+            "device when unset), which splits them into equal shards"
+        )
+
+
+def batch_sizes(cfg: TrainConfig) -> dict[str, int]:
+    """The config fields whose axes the mesh splits."""
+    return {"ppo.num_envs": cfg.ppo.num_envs, "pgpe.pop_size": cfg.pgpe.pop_size}
 
 
 def check_seed(seed: Any, key: str = "seed") -> None:

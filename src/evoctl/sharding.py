@@ -24,6 +24,8 @@ import numpy as np
 from hydra.experimental.callback import Callback
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
+from evoctl.config import batch_sizes, check_devices, check_divisible
+
 if TYPE_CHECKING:
     from evoctl.algos.ppo import PPOState
     from evoctl.config import TrainConfig
@@ -62,28 +64,6 @@ def make_mesh(devices: int | None = None) -> Mesh:
     else:
         chosen = jax.local_devices()[: devices or local]
     return jax.make_mesh((len(chosen),), (BATCH_AXIS,), axis_types=(AxisType.Auto,), devices=chosen)
-
-
-def check_devices(devices: int | None) -> None:
-    """Raises ValueError unless `devices` is a positive int or None."""
-    if devices is not None and (isinstance(devices, bool) or not isinstance(devices, int) or devices <= 0):
-        raise ValueError(f"devices must be a positive int or null (all local devices), got {devices!r}")
-
-
-def check_divisible(count: int, sizes: dict[str, int]) -> None:
-    """Raises ValueError naming every config field in `sizes` ({"ppo.num_envs": 1024, ...}) that `count`
-    devices do not divide."""
-    bad = [f"{name}={size}" for name, size in sizes.items() if size % count]
-    if bad:
-        raise ValueError(
-            f"{' and '.join(bad)} must be divisible by the device count {count} (devices=, or every local "
-            "device when unset), which splits them into equal shards"
-        )
-
-
-def batch_sizes(cfg: TrainConfig) -> dict[str, int]:
-    """The config fields whose axes the mesh splits."""
-    return {"ppo.num_envs": cfg.ppo.num_envs, "pgpe.pop_size": cfg.pgpe.pop_size}
 
 
 def make_train_mesh(cfg: TrainConfig) -> Mesh:

@@ -11,7 +11,6 @@ reproduce the evojax object's populations and centre to the last ulp.
 Fitness is *maximised* (higher is better), as in evojax. The sign flip lives in one place: `_update_center`.
 """
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -22,72 +21,13 @@ import jax.numpy as jnp
 from evojax.algo import pgpe as evojax_pgpe
 from jax.example_libraries import optimizers
 
+from evoctl.algos.configs import PGPEConfig
+
 # evojax's pgpe.py imports the same module (falling back to `jax.experimental.optimizers`, long gone); under
 # jax 0.10 `jax.example_libraries.optimizers` still exists, so evojax 0.2.17 imports cleanly.
 
 OptimizerTriple = tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]
 FitnessFn = Callable[[jax.Array, jax.Array], jax.Array]
-
-
-@dataclasses.dataclass(frozen=True)
-class PGPEConfig:
-    """PGPE hyper-parameters; defaults of the extra fields are evojax's `PGPE.__init__` defaults.
-
-    `rollouts` (episodes averaged per candidate) and `generations` (generations per PGPE phase) are read by
-    the fitness function and the training loop, not by `ask`/`tell`.
-    """
-
-    pop_size: int = 512
-    rollouts: int = 16
-    center_lr: float = 0.05
-    stdev_lr: float = 0.1
-    init_stdev: float = 0.1
-    generations: int = 8
-    optimizer: str = "adam"
-    stdev_max_change: float = 0.2
-    solution_ranking: bool = True
-    adam_beta1: float = 0.9
-    adam_beta2: float = 0.999
-    adam_epsilon: float = 1e-8
-    clipup_momentum: float = 0.9
-    clipup_max_speed: float = 0.15
-    clipup_fix_gradient_size: bool = True
-    center_lr_decay_coef: float = 1.0
-    center_lr_decay_steps: int = 1000
-
-    def __post_init__(self):
-        if self.pop_size <= 0 or self.pop_size % 2 != 0:
-            raise ValueError(
-                f"pgpe.pop_size={self.pop_size!r}: must be a positive even integer "
-                "(symmetric sampling evaluates each noise direction as a +/- pair)"
-            )
-        for name in ("rollouts", "generations", "center_lr_decay_steps"):
-            value = getattr(self, name)
-            if value <= 0:
-                raise ValueError(f"pgpe.{name}={value!r}: must be a positive integer")
-        for name in ("adam_beta1", "adam_beta2", "clipup_momentum"):  # a moving average's weight
-            value = getattr(self, name)
-            if not 0 <= value < 1:
-                raise ValueError(f"pgpe.{name}={value!r}: must be in [0, 1)")
-        for name in (
-            "center_lr",
-            "stdev_lr",
-            "init_stdev",
-            "stdev_max_change",
-            "adam_epsilon",
-            "clipup_max_speed",
-            "center_lr_decay_coef",  # the rate is center_lr * coef**k: a negative one flips its sign
-        ):
-            value = getattr(self, name)
-            if not value > 0:
-                raise ValueError(f"pgpe.{name}={value!r}: must be > 0")
-        if self.optimizer not in CENTER_OPTIMIZERS:
-            raise ValueError(f"pgpe.optimizer={self.optimizer!r}: must be one of {sorted(CENTER_OPTIMIZERS)}")
-
-    @property
-    def num_directions(self) -> int:
-        """Noise directions per generation; each is evaluated at centre + noise and centre - noise."""
-        return self.pop_size // 2
 
 
 @flax.struct.dataclass

@@ -36,6 +36,7 @@ import optax
 from flax import struct
 from jax import lax
 
+from evoctl.algos.configs import PPOConfig
 from evoctl.algos.networks import ActorCritic, gaussian_entropy, gaussian_log_prob
 from evoctl.algos.normalizer import VAR_EPS, NormalizerState, init_normalizer, normalize, update_normalizer
 
@@ -43,72 +44,6 @@ EnvState = Any
 Metrics = dict[str, jax.Array]
 
 _ADV_EPS = 1e-8
-
-
-@dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyperparameters; defaults are PureJaxRL's for Brax continuous control.
-
-    normalize_obs and normalize_reward are PureJaxRL's NORMALIZE_ENV (up to when statistics update):
-    observations standardized by their running statistics, rewards divided by the running standard
-    deviation of each env's discounted return.
-    The latter keeps value targets near unit scale, which the value clipping (clip_eps in the value's own
-    units) assumes: without it a critic for returns in the hundreds moves at most clip_eps per update.
-    """
-
-    learning_rate: float = 3e-4
-    num_envs: int = 1024
-    num_steps: int = 10
-    update_epochs: int = 4
-    num_minibatches: int = 8
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_eps: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    anneal_lr: bool = False
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    normalize_obs: bool = True
-    normalize_reward: bool = True
-    # The PPO env batch's auto-resets draw from a pool of fresh starts (VecBiLevelEnv.start_pool).
-    start_pool: bool = True
-
-    def __post_init__(self):
-        # YAML and OmegaConf hand sequences over as lists; a list field would make the config unhashable
-        # and so unusable as a static jit argument.
-        if isinstance(self.hidden_sizes, list):
-            object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
-        for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value <= 0:
-                raise ValueError(f"ppo.{name} must be a positive integer, got {value!r}")
-        for name in ("learning_rate", "clip_eps", "max_grad_norm"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"ppo.{name} must be positive, got {getattr(self, name)!r}")
-        for name in ("ent_coef", "vf_coef"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"ppo.{name} must be non-negative, got {getattr(self, name)!r}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"ppo.gamma must be in (0, 1], got {self.gamma!r}")
-        if not 0 <= self.gae_lambda <= 1:
-            raise ValueError(f"ppo.gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
-        if not self.hidden_sizes or not all(isinstance(h, int) and h > 0 for h in self.hidden_sizes):
-            raise ValueError(f"ppo.hidden_sizes must be positive integers, got {self.hidden_sizes!r}")
-        if self.batch_size % self.num_minibatches:
-            raise ValueError(
-                f"ppo.num_envs * ppo.num_steps = {self.batch_size} is not divisible by "
-                f"ppo.num_minibatches = {self.num_minibatches}"
-            )
-
-    @property
-    def batch_size(self) -> int:
-        """Transitions per update: num_envs * num_steps."""
-        return self.num_envs * self.num_steps
-
-    @property
-    def minibatch_size(self) -> int:
-        return self.batch_size // self.num_minibatches
 
 
 def compute_gae(

@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evoctl.catalog import SIM_DT, SUBSTEPS
 from evoctl.controllers.base import ControllerState, JointFacts, JointReading, Params, compute_pd_torque
-from evoctl.envs.core import SIM_DT, SUBSTEPS
 
 DELTA_SPAN_FRACTION = 0.25  # [ours] pd_delta's default max_delta: a quarter of each joint's range span
 VELOCITY_SPANS_PER_S = 1.0  # [ours] pd_velocity's default max_velocity: one range span per second

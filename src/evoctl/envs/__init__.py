@@ -10,17 +10,17 @@ with contextlib.redirect_stdout(io.StringIO()):
     import mujoco.mjx  # noqa: F401
 warnings.filterwarnings("ignore", message="Brax System, piplines and environments are not actively")
 
-from evoctl.envs.core import (  # noqa: E402
+from evoctl.catalog import (  # noqa: E402
     EPISODE_SIM_STEPS,
     SIM_DT,
     SUBSTEPS,
-    ActuatedJoints,
     EnvOptions,
-    EvoEnv,
     SafetyOptions,
-    compute_pd_gains,
+    env_names,
+    make_options,
 )
-from evoctl.envs.registry import REGISTRY, env_names, make_env, make_options  # noqa: E402
+from evoctl.envs.core import ActuatedJoints, EvoEnv, compute_pd_gains  # noqa: E402
+from evoctl.envs.registry import REGISTRY, make_env  # noqa: E402
 
 __all__ = [
     "EPISODE_SIM_STEPS",

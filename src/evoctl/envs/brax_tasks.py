@@ -25,7 +25,8 @@ from brax.envs import (
 )
 from brax.envs.base import PipelineEnv, State
 
-from evoctl.envs.core import EnvOptions, EvoEnv, RewardFn, retime
+from evoctl.catalog import EnvOptions
+from evoctl.envs.core import EvoEnv, RewardFn, retime
 
 
 @dataclasses.dataclass(frozen=True)

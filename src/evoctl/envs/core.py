@@ -18,54 +18,9 @@ import mujoco
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
-SIM_DT = 0.002  # seconds: 500 Hz, one physics step per low-level step (paper)
-SUBSTEPS = 16  # simulator steps per high-level step: 31.25 Hz (paper)
-EPISODE_SIM_STEPS = 1000  # 2 s episodes (paper)
+from evoctl.catalog import SIM_DT, EnvOptions
+
 UNLIMITED_JOINT_RANGE = (-np.pi, np.pi)  # what a PD target of [-1, 1] spans on an unlimited joint [ours]
-
-
-def _check_positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ValueError(f"env.{name} must be > 0, got {value!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvOptions:
-    """Options every env takes; `make_env(name, **overrides)` and `conf/env/*.yaml` set them.
-
-    kp: PD proportional gain in normalized torque units per radian (paper: 1.0).
-    dampratio: zeta of the critical-damping rule for Kd (paper: 1.0, MuJoCo's `dampratio`).
-    """
-
-    episode_sim_steps: int = EPISODE_SIM_STEPS
-    kp: float = 1.0
-    dampratio: float = 1.0
-
-    def __post_init__(self):
-        if not isinstance(self.episode_sim_steps, int) or self.episode_sim_steps <= 0:
-            raise ValueError(f"env.episode_sim_steps must be a positive int, got {self.episode_sim_steps!r}")
-        _check_positive("kp", self.kp)
-        _check_positive("dampratio", self.dampratio)
-
-
-@dataclasses.dataclass(frozen=True)
-class SafetyOptions(EnvOptions):
-    """Options of the safety envs [ours]: an obstacle in `obstacle_prob` of the episodes (drawn per episode);
-    a simulator step whose obstacle contact force exceeds `force_threshold` (N) costs `violation_penalty`
-    reward and counts as one violation."""
-
-    obstacle_prob: float = 0.25
-    force_threshold: float = 1.0
-    violation_penalty: float = 1.0
-
-    def __post_init__(self):
-        super().__post_init__()
-        if not 0.0 <= self.obstacle_prob <= 1.0:
-            raise ValueError(f"env.obstacle_prob must be in [0, 1], got {self.obstacle_prob!r}")
-        if not self.force_threshold >= 0.0:
-            raise ValueError(f"env.force_threshold must be >= 0 (newtons), got {self.force_threshold!r}")
-        if not self.violation_penalty >= 0.0:
-            raise ValueError(f"env.violation_penalty must be >= 0, got {self.violation_penalty!r}")
 
 
 @dataclasses.dataclass(frozen=True)

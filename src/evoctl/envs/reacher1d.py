@@ -20,7 +20,8 @@ import mujoco
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
-from evoctl.envs.core import SIM_DT, EnvOptions, EvoEnv, SafetyOptions
+from evoctl.catalog import SIM_DT, EnvOptions, SafetyOptions
+from evoctl.envs.core import EvoEnv
 from evoctl.envs.safety import ObstacleSafety
 
 ASSETS = Path(__file__).parent / "assets"

@@ -13,8 +13,9 @@ import jax
 import mujoco
 from brax.io import mjcf
 
+from evoctl.catalog import EnvOptions, SafetyOptions, make_options
 from evoctl.envs.brax_tasks import BRAX_TASKS, make_brax_task
-from evoctl.envs.core import EnvOptions, EvoEnv, SafetyOptions
+from evoctl.envs.core import EvoEnv
 from evoctl.envs.reacher1d import make_reacher1d, make_safety_reacher
 from evoctl.envs.safety_halfcheetah import make_safety_halfcheetah
 
@@ -35,24 +36,6 @@ REGISTRY: dict[str, EnvEntry] = {
     "safety_reacher": EnvEntry(make_safety_reacher, SafetyOptions, "reacher1d to pi/2 past a 25% obstacle"),
     "safety_halfcheetah": EnvEntry(make_safety_halfcheetah, SafetyOptions, "halfcheetah with a 25% hurdle"),
 }
-
-
-def env_names() -> list[str]:
-    return sorted(REGISTRY)
-
-
-def make_options(name: str, **overrides) -> EnvOptions:
-    """Validated options of env `name`; raises ValueError naming the unknown key or bad value."""
-    if name not in REGISTRY:
-        raise ValueError(f"unknown env {name!r}; registered envs: {', '.join(env_names())}")
-    options_cls = REGISTRY[name].options_cls
-    allowed = [f.name for f in dataclasses.fields(options_cls)]
-    unknown = sorted(set(overrides) - set(allowed))
-    if unknown:
-        raise ValueError(
-            f"env {name!r} has no option {', '.join(unknown)}; its options are: {', '.join(allowed)}"
-        )
-    return options_cls(**overrides)
 
 
 def make_env(name: str, **overrides) -> EvoEnv:

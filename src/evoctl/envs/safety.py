@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 from brax.envs.base import State
 
-from evoctl.envs.core import SafetyOptions
+from evoctl.catalog import SafetyOptions
 
 PARKED = np.array([0.0, 0.0, -10.0])  # where the obstacle waits (numpy: importing must not start JAX)
 

@@ -16,7 +16,8 @@ from brax.envs.half_cheetah import Halfcheetah
 from brax.io import mjcf
 from etils import epath
 
-from evoctl.envs.core import EvoEnv, SafetyOptions, retime
+from evoctl.catalog import SafetyOptions
+from evoctl.envs.core import EvoEnv, retime
 from evoctl.envs.safety import PARKED, ObstacleSafety
 
 HURDLE_HALF_SIZE = (0.05, 1.0, 0.08)  # m: thin, wide across the plane of motion, 16 cm high
