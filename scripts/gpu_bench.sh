@@ -51,13 +51,12 @@ else
     step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
       "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
   fi
-  # the A/B steps read the cache step 1 wrote: their plain PPO phase is its (compile s: from the cache)
+  # reads the cache step 1 wrote: its plain PPO phase is step 1's (its compile s: from the cache)
   step bench_variants 100 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --no-pgpe --substep-unroll 2 \
     --ppo-variant start_pool=false --out "$W/bench_${ENV}_variants" --cache-dir "$EVOCTL_COMPILATION_CACHE"
   command -v nvidia-smi > /dev/null && step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
     "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
-  step bench_pd 60 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd" \
-    --cache-dir "$EVOCTL_COMPILATION_CACHE"
+  step bench_pd 60 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd"
   step train_warm 60 "${train[@]}" seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
 fi
 cat "$W"/*.md 2>/dev/null
