@@ -94,8 +94,9 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     light = run_python("-c", "import sys, evoctl.cli, evoctl.config; print(sorted(sys.modules))")
     assert light.returncode == 0, light.stderr
     assert not {"jax", "brax", "mujoco", "orbax", "flax"} & set(eval(light.stdout))
-    for bad in ("pgpe.pop_size=3", "ppo.num_minibatches=3", "env.kp=-1", "seed=-1", "pgpe.optimizer=lion"):
-        args = ["budget=smoke", "env=reacher1d", bad, f"hydra.run.dir={tmp_path / 'run'}"]
+    bad_values = ["pgpe.pop_size=3", "ppo.num_minibatches=3", "env.kp=-1", "seed=-1", "pgpe.optimizer=lion"]
+    for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
+        args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]
         result = run_python("-c", _LOADED_AFTER_TRAIN, *args)
         assert result.returncode == 0, result.stderr[-2000:]
         assert "evoctl train: invalid config: " in result.stderr, (bad, result.stderr[-2000:])

@@ -62,7 +62,7 @@ def _train(argv: list[str]) -> None:
             try:  # the config's own checks need no JAX: a bad value is refused before it loads
                 train_cfg = to_train_config(cfg)
             except ValueError:
-                if isinstance(cfg.get("devices"), int):  # first the count, then the batches it splits
+                if _valid_but_for_devices(cfg):  # first the count (JAX's), then the batches it splits
                     from evoctl.sharding import make_mesh
 
                     make_mesh(cfg.devices)
@@ -96,6 +96,21 @@ def _train(argv: list[str]) -> None:
 
     sys.argv = ["evoctl train", *argv]
     train_app()
+
+
+def _valid_but_for_devices(cfg) -> bool:
+    """Whether the config is refused only for its `devices=` count, against the batches it would split."""
+    from omegaconf import OmegaConf
+
+    from evoctl.config import to_train_config
+
+    if not isinstance(cfg.get("devices"), int):
+        return False
+    try:
+        to_train_config(OmegaConf.merge(cfg, {"devices": None}))
+    except ValueError:
+        return False
+    return True
 
 
 HYDRA_FILES_DIR = ".hydra"
