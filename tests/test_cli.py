@@ -1,5 +1,7 @@
 """The `evoctl` entry point: envs table, help, unknown commands, a bad value refused before JAX loads."""
 
+import json
+
 from evoctl_cli import run_evoctl, run_python
 
 from evoctl.envs import env_names
@@ -91,9 +93,11 @@ except SystemExit as exit:  # the refusal's message is its code
 def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     """The config's checks (Hydra's schema, then TrainConfig's) import no JAX, MJX or Orbax: the refusal of
     a bad value takes about a second, not the five it takes to import them."""
-    light = run_python("-c", "import sys, evoctl.cli, evoctl.config; print(sorted(sys.modules))")
+    light = run_python(
+        "-c", "import json, sys, evoctl.cli, evoctl.config; print(json.dumps(list(sys.modules)))"
+    )
     assert light.returncode == 0, light.stderr
-    assert not {"jax", "brax", "mujoco", "orbax", "flax"} & set(eval(light.stdout))
+    assert not {"jax", "brax", "mujoco", "orbax", "flax"} & set(json.loads(light.stdout))
     bad_values = ["pgpe.pop_size=3", "ppo.num_minibatches=3", "env.kp=-1", "seed=-1", "pgpe.optimizer=lion"]
     for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
         args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]

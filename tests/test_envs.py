@@ -21,8 +21,8 @@ def test_registry_has_the_14_envs():
         "inverted_double_pendulum", "pusher", "reacher", "swimmer", "walker2d",
         "reacher1d", "safety_reacher", "safety_halfcheetah",
     }  # fmt: skip
-    # what env= and its options are checked against before JAX loads: the registry's, option for option
-    assert {name: entry.options_cls for name, entry in REGISTRY.items()} == ENV_OPTIONS
+    # what env= and its options are checked against before JAX loads: the names the registry builds
+    assert set(REGISTRY) == set(ENV_OPTIONS)
     assert set(BRAX_TASKS) == set(BRAX_TASK_NAMES)
 
 

@@ -13,7 +13,7 @@ import jax
 import mujoco
 from brax.io import mjcf
 
-from evoctl.catalog import EnvOptions, SafetyOptions, make_options
+from evoctl.catalog import EnvOptions, make_options
 from evoctl.envs.brax_tasks import BRAX_TASKS, make_brax_task
 from evoctl.envs.core import EvoEnv
 from evoctl.envs.reacher1d import make_reacher1d, make_safety_reacher
@@ -22,19 +22,17 @@ from evoctl.envs.safety_halfcheetah import make_safety_halfcheetah
 
 @dataclasses.dataclass(frozen=True)
 class EnvEntry:
+    """How to build a registered env; its options' class is `catalog.ENV_OPTIONS[name]`."""
+
     make: Callable[[str, EnvOptions], EvoEnv]
-    options_cls: type[EnvOptions]
     description: str
 
 
 REGISTRY: dict[str, EnvEntry] = {
-    **{
-        name: EnvEntry(make_brax_task, EnvOptions, f"Brax {task.description}")
-        for name, task in BRAX_TASKS.items()
-    },
-    "reacher1d": EnvEntry(make_reacher1d, EnvOptions, "1-DoF arm reaching a random goal angle (no contacts)"),
-    "safety_reacher": EnvEntry(make_safety_reacher, SafetyOptions, "reacher1d to pi/2 past a 25% obstacle"),
-    "safety_halfcheetah": EnvEntry(make_safety_halfcheetah, SafetyOptions, "halfcheetah with a 25% hurdle"),
+    **{name: EnvEntry(make_brax_task, f"Brax {task.description}") for name, task in BRAX_TASKS.items()},
+    "reacher1d": EnvEntry(make_reacher1d, "1-DoF arm reaching a random goal angle (no contacts)"),
+    "safety_reacher": EnvEntry(make_safety_reacher, "reacher1d to pi/2 past a 25% obstacle"),
+    "safety_halfcheetah": EnvEntry(make_safety_halfcheetah, "halfcheetah with a 25% hurdle"),
 }
 
 
