@@ -1,5 +1,8 @@
 """The bi-level step (Algorithm 1), the episode split, auto-reset and NaN handling."""
 
+import functools
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +18,20 @@ def env():
     return make_env("reacher1d")
 
 
+@functools.cache
+def pendulum_bilevel() -> BiLevelEnv:
+    """inverted_pendulum under raw torques, which falls within a few high-level steps at full torque."""
+    env = make_env("inverted_pendulum")
+    return BiLevelEnv(env, make_controller("torque", env))
+
+
+@functools.cache
+def pendulum_vec(start_pool: bool) -> tuple[Callable, Callable]:
+    """The jitted reset and step of four pendulum envs, compiled once for the tests that share them."""
+    vec = VecBiLevelEnv(pendulum_bilevel(), num_envs=4, start_pool=start_pool)
+    return jax.jit(vec.reset), jax.jit(vec.step)
+
+
 def test_torque_is_16_repeated_torques_and_the_reward_their_sum(env):
     bilevel = BiLevelEnv(env, make_controller("torque", env))
     action = jnp.array([0.7])
@@ -23,11 +40,13 @@ def test_torque_is_16_repeated_torques_and_the_reward_their_sum(env):
     def both(key):
         sim = env.reset(key)
         stepped, reward = bilevel.hl_step(sim, action, {}, jnp.float32(1.0))
-        manual, rewards = sim, []
-        for _ in range(16):
-            manual = env.step(manual, action)
-            rewards.append(manual.reward)
-        return stepped, reward, manual, jnp.stack(rewards)
+
+        def step(state, _):  # a loop, as in the high-level step: one simulator step traced, not 16
+            state = env.step(state, action)
+            return state, state.reward
+
+        manual, rewards = jax.lax.scan(step, sim, length=16)
+        return stepped, reward, manual, rewards
 
     stepped, reward, manual, rewards = both(jax.random.PRNGKey(0))
     np.testing.assert_array_equal(stepped.pipeline_state.q, manual.pipeline_state.q)
@@ -50,8 +69,7 @@ def test_an_episode_is_exactly_1000_simulator_steps(env, controller):
 
 def test_task_termination_ends_the_bilevel_episode_early():
     # inverted_pendulum falls under a constant torque; its Brax step returns Python floats (reward)
-    env = make_env("inverted_pendulum")
-    bilevel = BiLevelEnv(env, make_controller("torque", env))
+    bilevel = pendulum_bilevel()
     policy = lambda obs: jnp.ones(1)
     result = jax.jit(lambda keys: rollout_returns(bilevel, policy, {}, jnp.float32(1.0), keys))(
         jax.random.split(jax.random.PRNGKey(1), 2)
@@ -77,11 +95,9 @@ def test_nan_physics_is_reset_counted_and_does_not_poison_the_batch(env):
 
 
 def test_past_the_episode_end_what_callers_read_stays_frozen():
-    # inverted_pendulum falls within a few high-level steps under a constant full torque
-    env = make_env("inverted_pendulum")
-    bilevel = BiLevelEnv(env, make_controller("torque", env))
+    bilevel = pendulum_bilevel()
     step = jax.jit(lambda sim: bilevel.hl_step(sim, jnp.ones(1), {}, jnp.float32(1.0)))
-    sim = env.reset(jax.random.PRNGKey(3))
+    sim = jax.jit(bilevel.env.reset)(jax.random.PRNGKey(3))
     for _ in range(20):
         sim, _ = step(sim)
         if float(sim.done):
@@ -97,12 +113,10 @@ def test_past_the_episode_end_what_callers_read_stays_frozen():
 
 @pytest.mark.parametrize("start_pool", [False, True])
 def test_auto_reset_restarts_only_the_envs_that_ended(start_pool):
-    env = make_env("inverted_pendulum")
-    vec = VecBiLevelEnv(BiLevelEnv(env, make_controller("torque", env)), num_envs=4, start_pool=start_pool)
+    reset, step = pendulum_vec(start_pool)
     # two envs push hard (they fall), two hold still (they stay up)
     action = jnp.array([[1.0], [0.0], [1.0], [0.0]])
-    state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
-    step = jax.jit(vec.step)
+    state = reset(jax.random.PRNGKey(0))
     state = step(state, action)
     np.testing.assert_array_equal(state.done, 0.0)  # no env done yet: every env simply goes on
     np.testing.assert_array_equal(state.sim.info["steps"], 16)
@@ -121,13 +135,10 @@ def test_auto_reset_restarts_only_the_envs_that_ended(start_pool):
 
 
 def test_the_start_pool_gives_each_episode_its_own_start_and_is_drawn_only_when_one_is_reused():
-    env = make_env("inverted_pendulum")
-    bilevel = BiLevelEnv(env, make_controller("torque", env))
-    pooled, plain = (VecBiLevelEnv(bilevel, num_envs=4, start_pool=p) for p in (True, False))
+    (reset_pooled, step_pooled), (reset_plain, step_plain) = pendulum_vec(True), pendulum_vec(False)
     # pushes of different strengths: the envs fall at different high-level steps, again and again
     action = jnp.array([[1.0], [0.6], [-0.8], [0.3]])
-    step_pooled, step_plain = jax.jit(pooled.step), jax.jit(plain.step)
-    state, reference = (jax.jit(vec.reset)(jax.random.PRNGKey(0)) for vec in (pooled, plain))
+    state, reference = reset_pooled(jax.random.PRNGKey(0)), reset_plain(jax.random.PRNGKey(0))
     used = np.ones(4, bool)  # the pool starts empty
     draws, any_done_yet = 0, False
     starts_seen = []
