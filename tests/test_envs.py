@@ -1,5 +1,7 @@
 """The 500 Hz environment suite: contracts, timing, physics against MuJoCo's C engine, PD gains, rewards."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -30,11 +32,13 @@ _ROLLOUTS = {}
 
 
 def short_rollout(name):
-    """Per env, once: vmapped reset + a lax.scan of NUM_STEPS random actions, all in one jit."""
+    """Per env, once: vmapped reset + a lax.scan of NUM_STEPS random actions, all in one jit. Compiled with
+    XLA's backend optimisation off: what is checked is the program, not its speed, and 14 envs' physics
+    compile in about half the time (hopper 23 -> 13 s on this CPU)."""
     if name not in _ROLLOUTS:
         env = make_env(name)
 
-        @jax.jit
+        @functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
         def run(key):
             key_reset, key_actions = jax.random.split(key)
             state = jax.vmap(env.reset)(jax.random.split(key_reset, NUM_ENVS))

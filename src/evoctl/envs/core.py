@@ -118,6 +118,11 @@ class EvoEnv(Wrapper):
         self.options = options
         self._reward_fn = reward_fn
         self.joints = actuated_joints(self.mj_model, options.kp, options.dampratio, rescales_action)
+        # Jitted, so that JAX traces the physics once per env and shapes: every phase that steps or resets
+        # this env (the PPO rollout, PGPE's episodes, evaluation, the auto-reset) reuses that trace, where
+        # each traced its own MJX step and forward pass (seconds each). XLA inlines them where called.
+        self._jitted_reset = jax.jit(self._reset)
+        self._jitted_step = jax.jit(self._step)
 
     @functools.cached_property
     def observation_size(self) -> int:
@@ -141,11 +146,17 @@ class EvoEnv(Wrapper):
         return self.joints.kp, self.joints.kd
 
     def reset(self, rng: jax.Array) -> State:
+        return self._jitted_reset(rng)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self._jitted_step(state, action)
+
+    def _reset(self, rng: jax.Array) -> State:
         state = _as_arrays(self.env.reset(rng))
         info = {**state.info, "steps": jnp.zeros((), jnp.int32), "truncation": jnp.zeros(())}
         return state.replace(info=info)
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def _step(self, state: State, action: jax.Array) -> State:
         steps = state.info["steps"] + 1
         state = _as_arrays(self.env.step(state, action))
         if self._reward_fn is not None:
