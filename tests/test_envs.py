@@ -33,12 +33,14 @@ _ROLLOUTS = {}
 
 def short_rollout(name):
     """Per env, once: vmapped reset + a lax.scan of NUM_STEPS random actions, all in one jit. Compiled with
-    XLA's backend optimisation off: what is checked is the program, not its speed, and 14 envs' physics
-    compile in about half the time (hopper 23 -> 13 s on this CPU)."""
+    XLA's backend optimisation off where that is faster: what is checked is the program, not its speed, and
+    the physics compile in about half the time (this CPU: hopper 18.1 -> 10.3 s, humanoidstandup 22.7 ->
+    13.7 s). Not pusher's: its 8 steps then run for 138 s instead of 0.26 s."""
     if name not in _ROLLOUTS:
         env = make_env(name)
+        options = {} if name == "pusher" else {"xla_backend_optimization_level": 0}
 
-        @functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
+        @functools.partial(jax.jit, compiler_options=options)
         def run(key):
             key_reset, key_actions = jax.random.split(key)
             state = jax.vmap(env.reset)(jax.random.split(key_reset, NUM_ENVS))
