@@ -23,10 +23,11 @@ demo: $(STAMP)
 	$(BIN)/evoctl eval runs=$(DEMO_DIR) episodes=64 out=$(DEMO_DIR)/eval
 
 # Two pytest workers, a test file each at a time (module-level caches and fixtures stay in one process): the
-# suite is mostly single-threaded XLA compilation, so two workers on two cores take about half the time.
+# suite is mostly single-threaded XLA compilation, so two workers on two cores take about half the time. The
+# files go out in the order tests/conftest.py gives them, the heaviest first (not re-sorted by test count).
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests scripts
