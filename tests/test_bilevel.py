@@ -97,7 +97,7 @@ def test_nan_physics_is_reset_counted_and_does_not_poison_the_batch(env):
 def test_past_the_episode_end_what_callers_read_stays_frozen():
     bilevel = pendulum_bilevel()
     step = jax.jit(lambda sim: bilevel.hl_step(sim, jnp.ones(1), {}, jnp.float32(1.0)))
-    sim = jax.jit(bilevel.env.reset)(jax.random.PRNGKey(3))
+    sim = bilevel.env.reset(jax.random.PRNGKey(3))  # jitted: EvoEnv.reset
     for _ in range(20):
         sim, _ = step(sim)
         if float(sim.done):
