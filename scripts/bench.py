@@ -7,11 +7,10 @@ For one env, in one process: (a) the raw physics rate (the env's own step under 
 scan over an episode) at the PGPE and PPO batch sizes; (b) evoctl's PGPE phase (ask, the bi-level rollout of
 every individual with the MLP low level and the frozen high level, tell) and PPO phase (rollouts + updates)
 at the same batches; (c) the ratios (b)/(a); (d) compile times (cold, or warm with the persistent cache of
---cache-dir; since session 16 the env's physics is traced once per process, so only the first phase that steps
-the env, the raw rate or with --no-raw an evoctl phase, counts that trace in its compile time); (e) peak
-device memory. Also the PPO phase's rollouts alone (the same policy and env steps,
-no GAE or SGD), so the table says how much of the PPO phase is learning rather than physics. Writes JSON and a
-Markdown table (--out).
+--cache-dir; the env's physics is traced once per process, so only the first phase that steps the env, the
+raw rate or with --no-raw an evoctl phase, counts that trace in its compile time); (e) peak device memory.
+Also the PPO phase's rollouts alone (the same policy and env steps, no GAE or SGD), so the table says how much
+of the PPO phase is learning rather than physics. Writes JSON and a Markdown table (--out).
 """
 
 from __future__ import annotations

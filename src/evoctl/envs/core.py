@@ -118,9 +118,9 @@ class EvoEnv(Wrapper):
         self.options = options
         self._reward_fn = reward_fn
         self.joints = actuated_joints(self.mj_model, options.kp, options.dampratio, rescales_action)
-        # Jitted, so that JAX traces the physics once per env and shapes: every phase that steps or resets
-        # this env (the PPO rollout, PGPE's episodes, evaluation, the auto-reset) reuses that trace, where
-        # each traced its own MJX step and forward pass (seconds each). XLA inlines them where called.
+        # Jitted, so that JAX traces the physics once per env and shapes (an MJX step or forward pass takes
+        # seconds to trace): every phase that steps or resets this env (the PPO rollout, PGPE's episodes,
+        # evaluation, the auto-reset) reuses that trace. XLA inlines them where called.
         self._jitted_reset = jax.jit(self._reset)
         self._jitted_step = jax.jit(self._step)
 
