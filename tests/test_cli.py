@@ -106,3 +106,25 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
         assert "evoctl train: invalid config: " in result.stderr, (bad, result.stderr[-2000:])
         assert "LOADED True []" in result.stdout, (bad, result.stdout)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path):
+    """`resume=` a missing path, a file, a folder without a saved config, a run swept or given overrides the
+    saved config would ignore: refused before JAX and Orbax load (their listing of checkpoints comes next)."""
+    (tmp_path / "a_file").write_text("")
+    (tmp_path / "no_config").mkdir()
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text("seed: 0\n")
+    cases = [
+        ([f"resume={tmp_path / 'missing'}"], "missing: no such directory"),
+        ([f"resume={tmp_path / 'a_file'}"], "a_file: a file, not a run directory"),
+        ([f"resume={tmp_path / 'no_config'}"], "no_config: not an evoctl run directory (no config.yaml)"),
+        ([f"resume={run}", "-m"], "continues one run and cannot be swept"),
+        ([f"resume={run}", "seed=3"], "these overrides would be ignored: seed=3"),
+    ]
+    for args, message in cases:
+        result = run_python("-c", _LOADED_AFTER_TRAIN, *args)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert message in result.stderr, (args, result.stderr[-2000:])
+        assert "LOADED True []" in result.stdout, (args, result.stdout)

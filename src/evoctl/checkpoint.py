@@ -23,10 +23,16 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-CONFIG_FILE = "config.yaml"
-CHECKPOINT_DIR = "checkpoints"
-VERSIONS_FILE = "versions.json"  # written by `evoctl train` at its start (train.record_environment)
-SUMMARY_FILE = "summary.json"  # written when it has finished
+from evoctl.rundir import (  # noqa: F401 (the names of a run's files, also evoctl.checkpoint's)
+    CHECKPOINT_DIR,
+    CONFIG_FILE,
+    SUMMARY_FILE,
+    VERSIONS_FILE,
+    check_checkpoint_dir,
+    check_layout,
+    is_run_dir,
+)
+
 # The layout of the saved state, in every checkpoint's meta. 1 (no "format" key): before PPO's reward
 # normalization, whose statistics (PPOState.return_normalizer, .return_trace) format 2 added. 3: the env
 # state may hold a start pool (VecState.starts, .starts_used; ppo.start_pool), which format 2's never does.
@@ -37,24 +43,11 @@ def format_of(meta: dict) -> int:
     return int(meta.get("format", 1))
 
 
-def is_run_dir(path: Path) -> bool:
-    """config.yaml and what `evoctl train` writes beside it from its start (versions.json, checkpoints/): a
-    folder of Hydra configs (a source tree's conf/) is not a run."""
-    marks = (path / VERSIONS_FILE).is_file() or (path / CHECKPOINT_DIR).is_dir()
-    return (path / CONFIG_FILE).is_file() and marks
-
-
 def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
     """Raises ValueError unless `run_dir` is an evoctl run (its saved config) with, if `need_checkpoint`, at
     least one complete checkpoint."""
     run_dir = Path(run_dir)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ValueError(f"resume={run_dir}: a file, not a run directory")
-    if not run_dir.is_dir():
-        raise ValueError(f"resume={run_dir}: no such directory")
-    check_checkpoint_dir(run_dir)
-    if not (run_dir / CONFIG_FILE).is_file():
-        raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
+    check_layout(run_dir)
     latest = latest_step(run_dir)
     if need_checkpoint and latest is None:
         raise ValueError(f"resume={run_dir}: no complete checkpoint under {run_dir / CHECKPOINT_DIR}")
@@ -69,14 +62,6 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
                 f"resume={run_dir}: the run finished ({SUMMARY_FILE}) but its checkpoints are gone; "
                 "nothing to resume from (train it again in another directory)"
             )
-
-
-def check_checkpoint_dir(run_dir: Path) -> None:
-    """Raises ValueError if the run's checkpoints/ is there but not a directory: Orbax would list it as empty
-    and fail at the first save, a section later."""
-    path = Path(run_dir) / CHECKPOINT_DIR
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"{path} is not a directory (move it aside to train in {run_dir})")
 
 
 def _not_read_only_notice(record: logging.LogRecord) -> bool:

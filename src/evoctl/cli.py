@@ -67,7 +67,7 @@ def _train(argv: list[str]) -> None:
 
                     make_mesh(cfg.devices)
                 raise
-            from evoctl.checkpoint import CONFIG_FILE
+            from evoctl.rundir import CONFIG_FILE
             from evoctl.sharding import make_mesh, make_train_mesh
 
             # more devices than this machine has, or batches its devices do not split: say so before any work.
@@ -392,7 +392,7 @@ def _resume_overrides(argv: list[str]) -> list[str]:
     resume = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
     if not resume or resume[-1] == "auto":  # auto: the run's own hydra.run.dir, resumed if it holds one
         return argv
-    from evoctl.checkpoint import check_run_dir
+    from evoctl.rundir import check_layout
 
     if any(a in ("-m", "--multirun") for a in argv):
         raise SystemExit(
@@ -402,8 +402,8 @@ def _resume_overrides(argv: list[str]) -> list[str]:
     if not resume[-1]:
         raise SystemExit("evoctl train: resume= needs a run directory (or auto)")
     run_dir = Path(resume[-1]).resolve()
-    try:
-        check_run_dir(run_dir, need_checkpoint=False)  # killed before its first checkpoint: from the start
+    try:  # no JAX nor Orbax yet: a path that is no run is refused at once
+        check_layout(run_dir)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     args = _hydra_args(argv)
@@ -416,6 +416,12 @@ def _resume_overrides(argv: list[str]) -> list[str]:
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
+    from evoctl.checkpoint import check_run_dir
+
+    try:
+        check_run_dir(run_dir, need_checkpoint=False)  # killed before its first checkpoint: from the start
+    except ValueError as err:
+        raise SystemExit(f"evoctl train: {err}") from None
     if args.cfg == "job":
         _print_resumed_config(run_dir, overrides, args.package)
         raise SystemExit(0)

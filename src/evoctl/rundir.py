@@ -1,0 +1,39 @@
+"""What a run directory holds, checked without JAX or Orbax: `evoctl train resume=<dir>` refuses a path that
+is no run at once, not after the seconds their imports take."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+CONFIG_FILE = "config.yaml"
+CHECKPOINT_DIR = "checkpoints"
+VERSIONS_FILE = "versions.json"  # written by `evoctl train` at its start (train.record_environment)
+SUMMARY_FILE = "summary.json"  # written when it has finished
+
+
+def is_run_dir(path: Path) -> bool:
+    """config.yaml and what `evoctl train` writes beside it from its start (versions.json, checkpoints/): a
+    folder of Hydra configs (a source tree's conf/) is not a run."""
+    marks = (path / VERSIONS_FILE).is_file() or (path / CHECKPOINT_DIR).is_dir()
+    return (path / CONFIG_FILE).is_file() and marks
+
+
+def check_checkpoint_dir(run_dir: Path) -> None:
+    """Raises ValueError if the run's checkpoints/ is there but not a directory: Orbax would list it as empty
+    and fail at the first save, a section later."""
+    path = Path(run_dir) / CHECKPOINT_DIR
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{path} is not a directory (move it aside to train in {run_dir})")
+
+
+def check_layout(run_dir: Path) -> None:
+    """Raises ValueError unless `run_dir` is a directory with a saved config and no checkpoints/ file: the
+    checks of `checkpoint.check_run_dir` that need no listing of its checkpoints."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"resume={run_dir}: a file, not a run directory")
+    if not run_dir.is_dir():
+        raise ValueError(f"resume={run_dir}: no such directory")
+    check_checkpoint_dir(run_dir)
+    if not (run_dir / CONFIG_FILE).is_file():
+        raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
