@@ -206,6 +206,8 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
     summary_resumed = json.loads((killed / "summary.json").read_text())
     assert summary_full["eval/return"] == summary_resumed["eval/return"]
     assert summary_full["sim_steps"] == summary_resumed["sim_steps"]
+    # its wall_s: the killed attempt's up to checkpoint 1, then the resume's; it says it was resumed
+    assert summary_full["resumed_from"] == [] and summary_resumed["resumed_from"] == [1]
     rows_full = (full / "metrics.csv").read_text().splitlines()
     rows_resumed = (killed / "metrics.csv").read_text().splitlines()
     strip_timing = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # steps_per_s, wall_s differ
@@ -258,6 +260,7 @@ def test_a_stopped_multirun_relaunched_with_resume_auto_ends_with_two_complete_r
         seed = runs.index(name)  # runs: seed 0's, seed 1's
         hydra_files = run / ".hydra"  # written by evoctl, once the job holds the directory
         assert OmegaConf.load(hydra_files / "config.yaml").seed == seed
+        assert json.loads((run / "summary.json").read_text())["resumed_from"] == ([1] if seed == 0 else [])
         assert OmegaConf.load(hydra_files / "hydra.yaml").hydra.job.override_dirname == "budget=smoke"
         assert f"seed={seed}" in OmegaConf.load(hydra_files / "overrides.yaml")
     seeds = [json.loads((sweep / n / "summary.json").read_text())["eval/return"] for n in runs]

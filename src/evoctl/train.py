@@ -748,9 +748,11 @@ def _train_in(
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
+    resumed_from: list[int] = []  # the checkpoints each later attempt went on from: its wall_s is theirs too
     if start:
         state, meta = _restore_or_explain(run_dir, start, state, meta)
         counters = meta["counters"]
+        resumed_from = [*meta.get("resumed_from", []), start]
         log.info("resuming %s from section %d/%d", run_dir, start, sections)
 
     ckpt = checkpoint.RunCheckpointer(run_dir)
@@ -914,6 +916,7 @@ def _train_in(
                 "section": section + 1,
                 "sections": sections,
                 "counters": counters,
+                "resumed_from": resumed_from,
                 "config": to_dict(cfg),
                 "alpha_next": trainer.alpha((section + 1) / sections),
             }
@@ -944,6 +947,7 @@ def _train_in(
         "eval/return_std": float(np.std(result["return"])),
         "eval/violations": float(np.mean(result["violations"])),
         "eval/episodes": episodes,
+        "resumed_from": resumed_from,
         **counters,
     }
     if primary:
