@@ -25,7 +25,7 @@ from evoctl.config import (
     register_schemas,
     to_train_config,
 )
-from evoctl.train import Trainer, _abstract, _CompiledAhead, run_training
+from evoctl.train import Trainer, _abstract, _CompiledAhead, long_on_cpu_warning, run_training
 
 
 def tiny_config(lowlevel="mlp", anneal="linear", **pgpe_kwargs):
@@ -129,6 +129,27 @@ def test_ppo_chunks_are_equal_where_they_can_be(lowlevel, budget, expected):
     )
     trainer = Trainer(cfg)
     assert trainer.chunk_sizes == expected and sum(expected) == trainer.updates_per_section
+
+
+@pytest.mark.parametrize(
+    "lowlevel, budget, total, warned",
+    [
+        # 8 sections x (12 updates x 1024 envs x 10 steps x 16 substeps + 512 x 16 x 1000 steps x 8 gens)
+        ("mlp", "paper", 8 * (12 * 10240 * 16 + 512 * 16 * 1000 * 8), True),
+        ("pd", "paper", 8 * 12 * 10240 * 16, False),  # no PGPE phase: 15.7 M
+        ("mlp", "small", 8 * (15 * 2560 * 16 + 64 * 4 * 1000 * 4), False),  # the demo's: 13.1 M
+    ],
+)
+def test_the_paper_budget_on_a_cpu_is_warned_of(lowlevel, budget, total, warned):
+    """The run's simulator steps, as its first log line gives them; above 100 M on a CPU, a warning."""
+    register_schemas()
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        raw = compose("config", overrides=["env=reacher1d", f"lowlevel={lowlevel}", f"budget={budget}"])
+    assert Trainer(to_train_config(raw)).total_sim_steps() == total
+    warning = long_on_cpu_warning(total, "cpu")
+    assert (warning is not None) == warned and long_on_cpu_warning(total, "gpu") is None
+    if warned:
+        assert "steps the simulator 540 M times" in warning and "budget=small" in warning
 
 
 def test_a_phase_compiled_ahead_runs_what_it_compiled_and_falls_back_where_it_cannot(caplog):

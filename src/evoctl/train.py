@@ -206,6 +206,11 @@ class Trainer:
         c = self.cfg
         return c.pgpe.pop_size * c.pgpe.rollouts * c.env.episode_sim_steps * c.pgpe.generations
 
+    def total_sim_steps(self) -> int:
+        """The simulator steps of the whole run: every section's PPO updates, and its PGPE phase if any."""
+        ppo = self.updates_per_section * self.cfg.ppo.batch_size * self.bilevel.substeps
+        return self.cfg.budget.sections * (ppo + self.trainable * self.pgpe_sim_steps_per_section())
+
 
 def environment_info() -> dict:
     """Package versions, git commit of evoctl's source (None outside a checkout), devices."""
@@ -371,6 +376,21 @@ def _run_dir() -> Path:
 # The final evaluation's episodes: a stream of PRNGKey(seed) apart from training's split into 3 (a large
 # fold_in tag; with partitionable threefry fold_in(key, i) == split(key, n)[i]).
 FINAL_EVAL_STREAM = 0x46494E
+# more simulator steps than this on the CPU is warned of: budget=small's reacher1d mlp run takes 13 M
+CPU_WARN_SIM_STEPS = 100_000_000
+
+
+def long_on_cpu_warning(total_sim: int, backend: str) -> str | None:
+    """What a run of `total_sim` simulator steps on JAX's `backend` is warned of at its start, if anything:
+    the paper's budget on a CPU (540 M steps for an mlp run) would run for hours, or days."""
+    if backend != "cpu" or total_sim <= CPU_WARN_SIM_STEPS:
+        return None
+    return (
+        f"JAX runs on the CPU here, and this run steps the simulator {total_sim / 1e6:.0f} M times: MJX on "
+        "2 CPU cores steps reacher about 0.35 M times a second at 256 envs and hopper about 5 k, so this "
+        "takes hours, or days for a contact-rich env; budget=small or budget=smoke suit a CPU, the paper's "
+        "budget a GPU"
+    )
 
 
 def _saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
@@ -745,6 +765,11 @@ def _train_in(
 
     trainer = Trainer(cfg)
     sections = cfg.budget.sections
+    substeps = trainer.bilevel.substeps
+    ppo_batch = cfg.ppo.batch_size
+    total_sim = trainer.total_sim_steps()
+    if warning := long_on_cpu_warning(total_sim, jax.default_backend()):
+        log.warning(warning)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
     counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
@@ -761,12 +786,6 @@ def _train_in(
     # before the first checkpoint starts over at 0; on an empty tb/ it purges nothing.
     purge = counters["sim_steps"] + 1
     metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
-    substeps = trainer.bilevel.substeps
-    ppo_batch = cfg.ppo.batch_size
-    total_sim = sections * (
-        trainer.updates_per_section * ppo_batch * substeps
-        + trainer.trainable * trainer.pgpe_sim_steps_per_section()
-    )
     progress = ProgressReporter(
         total_sim,
         done=counters["sim_steps"],
@@ -799,7 +818,7 @@ def _train_in(
     ahead.close()
     t_run = time.perf_counter() - counters["wall_s"]
     log.info(
-        "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s",
+        "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s: %.1f M simulator steps",
         run_dir.name,
         sections,
         trainer.updates_per_section,
@@ -808,6 +827,7 @@ def _train_in(
         f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens"
         if trainer.trainable
         else "",
+        total_sim / 1e6,
     )
     planned = sections * trainer.updates_per_section * ppo_batch * substeps // SUBSTEPS  # high-level steps
     if abs(planned - cfg.budget.hl_steps) > 0.25 * cfg.budget.hl_steps:
