@@ -141,7 +141,7 @@ def test_ppo_chunks_are_equal_where_they_can_be(lowlevel, budget, expected):
     ],
 )
 def test_the_paper_budget_on_a_cpu_is_warned_of(lowlevel, budget, total, warned):
-    """The run's simulator steps, as its first log line gives them; above 100 M on a CPU, a warning."""
+    """The run's simulator steps, as its plan line in the log gives them; above 100 M on a CPU, a warning."""
     register_schemas()
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         raw = compose("config", overrides=["env=reacher1d", f"lowlevel={lowlevel}", f"budget={budget}"])
