@@ -263,8 +263,14 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
     pd.testing.assert_series_equal(alone, together)
     reference = root / "out_a" / "summary.csv"
     table = (root / "out_d" / "table.md").read_text()
-    assert f"J_random and J_best are fixed by reference={reference}, not computed" in table
-    assert json.loads((root / "out_d" / "eval.json").read_text())["args"]["reference"] == str(reference)
+    # out_a's own eval.json says which episodes and seed its references were measured over
+    assert (
+        f"J_random and J_best are fixed by reference={reference} (written by an evaluation of {EPISODES} "
+        "episodes per checkpoint, seed=0), not computed" in table
+    )
+    record = json.loads((root / "out_d" / "eval.json").read_text())
+    assert record["args"]["reference"] == str(reference)
+    assert record["reference_origin"] == {"episodes": EPISODES, "seed": 0}
 
 
 def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):

@@ -620,6 +620,18 @@ def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:
     )
 
 
+def reference_origin(reference: Path) -> dict | None:
+    """The `episodes` and `seed` of the evaluation that wrote the `reference=` CSV, where it is an earlier
+    summary.csv whose eval.json is beside it (and names that directory as its out); None otherwise."""
+    try:
+        record = json.loads((reference.parent / "eval.json").read_text())
+        wrote = (Path(record["cwd"]) / record["args"]["out"]).resolve()
+        origin = {key: int(record["args"][key]) for key in ("episodes", "seed")}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return origin if wrote == reference.parent.resolve() and reference.name == "summary.csv" else None
+
+
 def write_outputs(
     episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs, not_evaluated: list[str]
 ) -> list[str]:
@@ -629,7 +641,8 @@ def write_outputs(
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
-    (args.out / "table.md").write_text(scores.format_table(summary, title, args.reference))
+    origin = reference_origin(args.reference) if args.reference is not None else None
+    (args.out / "table.md").write_text(scores.format_table(summary, title, args.reference, origin))
     plot_scores(summary, args.out / "scores.png")
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
     curves.to_csv(args.out / "curves.csv", index=False)
@@ -644,6 +657,7 @@ def write_outputs(
         "cwd": str(Path.cwd()),  # where the relative paths of args are
         "runs_scored": sorted(episodes["run_dir"].astype(str).unique()),
         "not_evaluated": not_evaluated,
+        "reference_origin": origin,  # the episodes and seed of the eval that wrote args.reference, if known
         "environment": environment_info(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }

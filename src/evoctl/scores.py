@@ -412,12 +412,16 @@ def _score_table(cells: pd.DataFrame, envs: list[str], methods: list[str], seeds
 
 
 def format_table(
-    summary: pd.DataFrame, title: str = "Normalized evaluation scores R", reference: Path | None = None
+    summary: pd.DataFrame,
+    title: str = "Normalized evaluation scores R",
+    reference: Path | None = None,
+    reference_origin: dict | None = None,
 ) -> str:
     """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
     the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
     unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
-    J_random and J_best came from, named under the table."""
+    J_random and J_best came from, named under the table with, where known (`reference_origin`), the
+    episodes and seed of the evaluation that wrote it."""
     methods = method_order(summary["method"])
     envs = env_order(summary["env"])
     cells = summary.set_index(["env", "method"])
@@ -446,7 +450,17 @@ def format_table(
             else []
         ),
         *(
-            ["", f"J_random and J_best are fixed by reference={reference}, not computed in this evaluation."]
+            [
+                "",
+                f"J_random and J_best are fixed by reference={reference}"
+                + (
+                    f" (written by an evaluation of {reference_origin['episodes']} episodes per checkpoint, "
+                    f"seed={reference_origin['seed']})"
+                    if reference_origin
+                    else ""
+                )
+                + ", not computed in this evaluation.",
+            ]
             if reference is not None
             else []
         ),
