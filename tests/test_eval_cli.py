@@ -27,6 +27,7 @@ from evoctl.evaluate import (
     method_labels,
     method_name,
     parse_args,
+    reference_origin,
 )
 
 EPISODES = 8
@@ -271,6 +272,21 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
     record = json.loads((root / "out_d" / "eval.json").read_text())
     assert record["args"]["reference"] == str(reference)
     assert record["reference_origin"] == {"episodes": EPISODES, "seed": 0}
+
+
+def test_a_reference_origin_is_only_an_eval_json_that_wrote_that_summary(tmp_path):
+    out = tmp_path / "results"
+    out.mkdir()
+    summary = out / "summary.csv"
+    assert reference_origin(summary) is None  # no eval.json beside it
+    record = {"cwd": str(tmp_path), "args": {"out": "results", "episodes": 16, "seed": 3}}
+    (out / "eval.json").write_text(json.dumps(record))
+    assert reference_origin(summary) == {"episodes": 16, "seed": 3}
+    assert reference_origin(out / "my_refs.csv") is None  # another CSV in that directory
+    (out / "eval.json").write_text(json.dumps({**record, "args": {**record["args"], "out": "elsewhere"}}))
+    assert reference_origin(summary) is None  # a copied eval.json of another call
+    (out / "eval.json").write_text("{not json")
+    assert reference_origin(summary) is None
 
 
 def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):
