@@ -13,6 +13,10 @@
 # at 8192 envs against ant's 11.8 M: their PGPE takes ~4-7 min). 14 envs x 10 methods x 3 seeds is 420 runs,
 # roughly 10-20 GPU-hours (an estimate from those figures, not measured): pick subsets, or spread the
 # sweep over a cluster with hydra/launcher=slurm_gpu (docs/scaling.md).
+#
+# Options: --envs (default: all 14), --methods (all 10), --seeds (0,1,2), comma-separated; --budget (paper),
+# --episodes (128), --out (table3/<date and time>). Any other word goes to `evoctl train` as a Hydra
+# override (e.g. pgpe.pop_size=256). EVOCTL names the command (default evoctl).
 set -euo pipefail
 
 envs="ant,halfcheetah,hopper,humanoid,humanoidstandup,inverted_pendulum,inverted_double_pendulum,pusher,reacher,swimmer,walker2d,reacher1d,safety_reacher,safety_halfcheetah"
@@ -31,13 +35,13 @@ while (($#)); do
     --budget) budget="$2"; shift 2 ;;
     --episodes) episodes="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
-    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^set /p' "$0" | sed -e '$d' -e 's/^# \{0,1\}//'; exit 0 ;;
     *) extra+=("$1"); shift ;;  # passed to evoctl train as Hydra overrides
   esac
 done
 
 EVOCTL=${EVOCTL:-evoctl}
 $EVOCTL train -m "env=$envs" "lowlevel=$methods" "seed=$seeds" "budget=$budget" \
-  "hydra.sweep.dir=$out/runs" "${extra[@]}"
+  "hydra.sweep.dir=$out/runs" ${extra[@]+"${extra[@]}"}  # (an empty array under set -u: bash < 4.4)
 $EVOCTL eval "runs=$out/runs" "episodes=$episodes" "out=$out/eval"
 cat "$out/eval/table.md"

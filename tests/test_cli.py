@@ -78,10 +78,10 @@ def test_overrides_put_back_stay_in_one_run_of_words():
     assert _with_overrides(["resume=X", "--cfg", "job"], drop, new) == ["--cfg", "job", *new]
 
 
-# `evoctl train` with a bad value, run as `python -m evoctl` is, then which heavy modules it imported
-_LOADED_AFTER_TRAIN = """
+# `evoctl <command> ...` with a bad value, run as `python -m evoctl` is, then which heavy modules it imported
+_LOADED_AFTER = """
 import runpy, sys
-sys.argv = ["evoctl", "train", *sys.argv[1:]]
+sys.argv = ["evoctl", *sys.argv[1:]]
 try:
     runpy.run_module("evoctl", run_name="__main__")
 except SystemExit as exit:  # the refusal's message is its code
@@ -101,7 +101,7 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     bad_values = ["pgpe.pop_size=3", "ppo.num_minibatches=3", "env.kp=-1", "seed=-1", "pgpe.optimizer=lion"]
     for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
         args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]
-        result = run_python("-c", _LOADED_AFTER_TRAIN, *args)
+        result = run_python("-c", _LOADED_AFTER, "train", *args)
         assert result.returncode == 0, result.stderr[-2000:]
         assert "evoctl train: invalid config: " in result.stderr, (bad, result.stderr[-2000:])
         assert "LOADED True []" in result.stdout, (bad, result.stdout)
@@ -124,7 +124,29 @@ def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path)
         ([f"resume={run}", "seed=3"], "these overrides would be ignored: seed=3"),
     ]
     for args, message in cases:
-        result = run_python("-c", _LOADED_AFTER_TRAIN, *args)
+        result = run_python("-c", _LOADED_AFTER, "train", *args)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert message in result.stderr, (args, result.stderr[-2000:])
+        assert "LOADED True []" in result.stdout, (args, result.stdout)
+
+
+def test_a_bad_eval_command_line_is_refused_before_jax_loads(tmp_path):
+    """`evoctl eval`'s checks (its arguments, the runs= paths, out=, a reference= CSV) import no JAX, MJX
+    or Orbax: the refusal takes about a second, not the seven it takes to import the evaluation."""
+    (tmp_path / "out" / "eval.log").mkdir(parents=True)  # a directory where eval writes its log
+    (tmp_path / "refs.csv").write_text("env,random\nreacher1d,1.0\n")
+    cases = [
+        (["runs=x", "episodes=0"], "episodes=0: must be positive"),
+        (["runs=x", "seed=-1"], "seed=-1: must be >= 0"),
+        ([f"runs={tmp_path / 'missing'}"], "no run to evaluate"),
+        (["runs=x", f"reference={tmp_path / 'refs.csv'}"], "missing column(s) random_return"),
+        (
+            ["runs=x", f"out={tmp_path / 'out'}"],
+            "eval.log is a directory, where the evaluation writes a file",
+        ),
+    ]
+    for args, message in cases:
+        result = run_python("-c", _LOADED_AFTER, "eval", *args, cwd=tmp_path)
         assert result.returncode == 0, result.stderr[-2000:]
         assert message in result.stderr, (args, result.stderr[-2000:])
         assert "LOADED True []" in result.stdout, (args, result.stdout)

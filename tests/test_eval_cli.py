@@ -269,6 +269,7 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
         f"J_random and J_best are fixed by reference={reference} (written by an evaluation of {EPISODES} "
         "episodes per checkpoint, seed=0), not computed" in table
     )
+    assert "was measured over" not in result.stderr  # the same episodes and seed: no warning
     record = json.loads((root / "out_d" / "eval.json").read_text())
     assert record["args"]["reference"] == str(reference)
     assert record["reference_origin"] == {"episodes": EPISODES, "seed": 0}

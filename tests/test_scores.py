@@ -206,6 +206,21 @@ def test_a_best_baseline_not_told_apart_from_random_is_noted_under_the_table():
     fixed["best_baseline_method"] = "pd"
     other = scores.compute_summary(method_returns, scores.compute_references(method_returns, {}, fixed))
     assert scores.uncertain_references(other).empty
+    # three seeds whose episodes agree (a narrow pooled CI) but whose means differ: the seeds' CI counts
+    seeds = make_episodes(
+        {
+            ("ant", "pd", 0): [2.0, 2.0, 2.0, 2.0],
+            ("ant", "pd", 1): [6.0, 6.0, 6.0, 6.0],
+            ("ant", "pd", 2): [10.0, 10.0, 10.0, 10.0],
+        }
+    )
+    seed_returns = scores.compute_method_returns(seeds)
+    spread = scores.compute_summary(seed_returns, scores.compute_references(seed_returns, {"ant": 0.0}))
+    pooled = scores.Z_95 * np.std([2.0] * 4 + [6.0] * 4 + [10.0] * 4, ddof=1) / np.sqrt(12)
+    assert pooled < 6.0  # the pooled CI alone tells J_best = 6 apart from J_random = 0
+    weak = scores.uncertain_references(spread)
+    t_half = scipy.stats.t.ppf(0.975, 2) * 4.0 / np.sqrt(3)  # the seeds' means 2, 6, 10: std 4
+    np.testing.assert_allclose(weak[["gap", "half_width"]].iloc[0], [6.0, t_half])
 
 
 def test_fixed_reference_replaces_random_and_best(episodes, tmp_path):

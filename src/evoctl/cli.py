@@ -515,10 +515,14 @@ def _envs(argv: list[str]) -> None:
 
 
 def _eval(argv: list[str]) -> None:
-    from evoctl.evaluate import main as eval_main
+    from evoctl.eval_args import prepare
+
+    if (prepared := prepare(argv)) is None:  # a bad command line is refused before JAX loads
+        return
+    from evoctl.evaluate import run
 
     enable_compilation_cache()
-    eval_main(argv)
+    run(*prepared)
 
 
 COMMANDS = {"train": _train, "eval": _eval, "envs": _envs}

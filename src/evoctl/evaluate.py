@@ -15,7 +15,6 @@ import contextlib
 import dataclasses
 import functools
 import gc
-import glob
 import json
 import logging
 import math
@@ -36,7 +35,6 @@ from evoctl.config import (
     BudgetConfig,
     EnvConfig,
     TrainConfig,
-    check_seed,
     flat_keys,
     to_dict,
     to_train_config,
@@ -44,138 +42,25 @@ from evoctl.config import (
 )
 from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
+from evoctl.eval_args import (  # noqa: F401 (the command line's names, also evoctl.evaluate's)
+    LOG_FILE,
+    OUTPUT_FILES,
+    RANDOM_CACHE_FILE,
+    USAGE,
+    EvalArgs,
+    UsageError,
+    find_runs,
+    parse_args,
+    prepare,
+)
 from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, environment_info, restore_train_state
 
 log = logging.getLogger("evoctl.eval")
 
-VALID_ARGS = ("runs", "episodes", "out", "seed", "reference", "overwrite")
-USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eval] [seed=0] [reference=<csv>]
-                   [overwrite=false]
-
-  runs       run directories (config.yaml + checkpoints/) or sweep directories holding them; comma-separated,
-             globs allowed (quote them), may be repeated
-  episodes   evaluation episodes per checkpoint (positive int)
-  out        output directory: episodes.csv, summary.csv, table.md, scores.png, curves, eval.json
-  seed       the evaluation seed: episode keys are split from it, the same for every run
-  reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
-             earlier summary.csv, to compare across sweeps
-  overwrite  true to replace existing outputs in out
-"""
-OUTPUT_FILES = (
-    "episodes.csv",
-    "summary.csv",
-    "table.md",
-    "scores.png",
-    "curves.csv",
-    "curves.png",
-    "eval.json",  # the call's record: its arguments, the runs scored and skipped, versions and git commit
-)
-RANDOM_CACHE_FILE = "random_reference.csv"
-LOG_FILE = "eval.log"
-MAX_SEARCH_DEPTH = 8  # how deep below a runs= path to look for run directories
-
-
-class UsageError(ValueError):
-    """A bad `evoctl eval` command line; raised before any JAX work."""
-
 
 class RunError(Exception):
     """One run that cannot be evaluated; the message says why and the others go on."""
-
-
-@dataclasses.dataclass(frozen=True)
-class EvalArgs:
-    runs: tuple[str, ...]
-    episodes: int = 128
-    out: Path = Path("eval")
-    seed: int = 0
-    reference: Path | None = None
-    overwrite: bool = False
-
-
-def _parse_int(key: str, value: str, minimum: int) -> int:
-    try:
-        number = int(value)
-    except ValueError:
-        raise UsageError(f"{key}={value!r}: must be an integer") from None
-    if number < minimum:
-        raise UsageError(f"{key}={number}: must be {'positive' if minimum == 1 else f'>= {minimum}'}")
-    return number
-
-
-def _parse_bool(key: str, value: str) -> bool:
-    words = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
-    if value.lower() not in words:
-        raise UsageError(f"{key}={value!r}: must be true or false")
-    return words[value.lower()]
-
-
-def parse_args(argv: Sequence[str]) -> EvalArgs:
-    """`key=value` arguments -> EvalArgs. `runs` accumulates over repeats and commas; others: last wins."""
-    runs: list[str] = []
-    values: dict[str, object] = {}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in VALID_ARGS:
-            raise UsageError(f"unknown argument {arg!r}; valid arguments: {', '.join(VALID_ARGS)}")
-        if key == "runs":
-            runs += [part for part in value.split(",") if part]
-        elif key == "episodes":
-            values[key] = _parse_int(key, value, 1)
-        elif key == "seed":
-            values[key] = _parse_int(key, value, 0)
-            try:
-                check_seed(values[key])
-            except ValueError as err:
-                raise UsageError(str(err)) from None
-        elif key == "overwrite":
-            values[key] = _parse_bool(key, value)
-        elif not value:
-            raise UsageError(f"{key}= needs a value")
-        else:
-            values[key] = Path(value)
-    if not runs:
-        raise UsageError("runs= is required: run or sweep directories (comma-separated, globs allowed)")
-    return EvalArgs(runs=tuple(runs), **values)
-
-
-def _find_in(path: Path, depth: int) -> list[Path]:
-    if checkpoint.is_run_dir(path):
-        return [path]
-    if depth == 0 or not path.is_dir():
-        return []
-    children = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith("."))
-    return [run for child in children for run in _find_in(child, depth - 1)]
-
-
-def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
-    """Run directories under `patterns` (runs themselves, or sweeps holding them at any depth up to
-    MAX_SEARCH_DEPTH), resolved, deduplicated and sorted; plus one problem line per pattern that has none."""
-    runs: dict[Path, None] = {}
-    problems = []
-    for pattern in patterns:
-        expanded = str(Path(pattern).expanduser())
-        literal = Path(expanded).exists() or not glob.has_magic(expanded)  # a run named "...=[64_64]"
-        matches = [expanded] if literal else sorted(glob.glob(expanded))
-        matches = [Path(m) for m in matches if Path(m).exists()]
-        if not matches:
-            problems.append(f"runs={pattern}: no such file or directory")
-            continue
-        if not literal:  # a glob's files (a sweep's multirun.yaml beside its runs) are not runs it meant
-            if not (matches := [m for m in matches if m.is_dir()]):
-                problems.append(f"runs={pattern}: matches no directory")
-                continue
-        for path in matches:
-            found = _find_in(path, MAX_SEARCH_DEPTH)
-            if not found:
-                problems.append(
-                    f"{path}: no evoctl run here (a run directory holds {checkpoint.CONFIG_FILE} and "
-                    f"{checkpoint.CHECKPOINT_DIR}/ or {checkpoint.VERSIONS_FILE}; a sweep directory holds "
-                    "run directories)"
-                )
-            runs.update((run.resolve(), None) for run in found)
-    return sorted(runs), problems
 
 
 def method_name(cfg: TrainConfig) -> str:
@@ -398,7 +283,10 @@ def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) 
             cache = scores.add_random(
                 cache, env_cfg.name, options, args.seed, args.episodes, references[name]
             )
-            cache.to_csv(path, index=False)
+            try:
+                cache.to_csv(path, index=False)
+            except OSError as err:  # the evaluation goes on: the cache only saves the next call's rollouts
+                log.warning("random reference: cannot cache it in %s (%s)", path, err.strerror or err)
             log.info(
                 "random reference %s: J_random = %.4f over %d episodes (%.1f s)",
                 name,
@@ -428,7 +316,10 @@ def _reporting(out: Path):
     else:
         stream = logging.StreamHandler(sys.stderr)
         stream.setFormatter(logging.Formatter("evoctl eval: %(message)s"))
-    logfile = logging.FileHandler(out / LOG_FILE, mode="w")
+    try:
+        logfile = logging.FileHandler(out / LOG_FILE, mode="w")
+    except OSError as err:  # out not writable
+        raise SystemExit(f"evoctl eval: cannot write {out / LOG_FILE} ({err.strerror or err})") from None
     logfile.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     absl = logging.getLogger("absl")
     absl_level = absl.level
@@ -454,22 +345,6 @@ def _reporting(out: Path):
             log.removeHandler(handler)
             handler.close()
         absl.setLevel(absl_level)
-
-
-def _check_out(args: EvalArgs) -> None:
-    if args.out.exists() and not args.out.is_dir():
-        raise UsageError(f"out={args.out}: exists and is not a directory")
-    if checkpoint.is_run_dir(args.out):
-        raise UsageError(
-            f"out={args.out} is a training run's directory (its own curves.png and files would be mixed with "
-            "the evaluation's); choose another out="
-        )
-    existing = [name for name in OUTPUT_FILES if (args.out / name).exists()]
-    if existing and not args.overwrite:
-        raise UsageError(
-            f"out={args.out} already holds {', '.join(existing)}; pass overwrite=true to replace them, "
-            "or choose another out="
-        )
 
 
 def evaluate_runs(
@@ -633,17 +508,21 @@ def reference_origin(reference: Path) -> dict | None:
 
 
 def write_outputs(
-    episodes: pd.DataFrame, summary: pd.DataFrame, args: EvalArgs, not_evaluated: list[str]
+    episodes: pd.DataFrame,
+    summary: pd.DataFrame,
+    args: EvalArgs,
+    not_evaluated: list[str],
+    origin: dict | None = None,
 ) -> list[str]:
     """Writes OUTPUT_FILES into args.out; returns those written (curves.png needs a run's metrics.csv).
-    not_evaluated: a line per run found but not scored, for eval.json."""
+    not_evaluated: a line per run found but not scored, for eval.json; origin: `reference_origin` of
+    args.reference."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
-    origin = reference_origin(args.reference) if args.reference is not None else None
     (args.out / "table.md").write_text(scores.format_table(summary, title, args.reference, origin))
-    plot_scores(summary, args.out / "scores.png")
+    plot_scores(summary, args.out / "scores.png", fixed_references=args.reference is not None)
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
     curves.to_csv(args.out / "curves.csv", index=False)
     written = list(OUTPUT_FILES)
@@ -690,20 +569,12 @@ def _training_metrics(episodes: pd.DataFrame):
 
 def main(argv: Sequence[str]) -> None:
     """`evoctl eval key=value...`: exits non-zero on a bad command line or when no run could be evaluated."""
-    if any(arg in ("-h", "--help", "help") for arg in argv):
-        print(USAGE)
-        return
-    try:
-        args = parse_args(argv)
-        fixed = scores.read_reference(args.reference) if args.reference is not None else None
-        _check_out(args)
-    except (UsageError, ValueError) as err:
-        raise SystemExit(f"evoctl eval: {err}\n\n{USAGE}") from None
-    run_dirs, problems = find_runs(args.runs)
-    for line in problems:
-        print(f"evoctl eval: {line}", file=sys.stderr)
-    if not run_dirs:
-        raise SystemExit("evoctl eval: no run to evaluate")
+    if (prepared := prepare(argv)) is not None:
+        run(*prepared)
+
+
+def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], problems: list[str]) -> None:
+    """Evaluates the runs of a checked command line (`eval_args.prepare`) into args.out."""
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -714,6 +585,20 @@ def main(argv: Sequence[str]) -> None:
         log.info(
             "%d run(s), %d episodes each, seed %d -> %s", len(run_dirs), args.episodes, args.seed, args.out
         )
+        origin = reference_origin(args.reference) if args.reference is not None else None
+        if origin is not None and (origin["episodes"], origin["seed"]) != (args.episodes, args.seed):
+            log.warning(
+                "reference=%s was measured over %d episodes of seed %d, and this evaluation runs %d of seed "
+                "%d: its J_random and J_best come from other start states than these scores (episodes=%d "
+                "seed=%d would match them)",
+                args.reference,
+                origin["episodes"],
+                origin["seed"],
+                args.episodes,
+                args.seed,
+                origin["episodes"],
+                origin["seed"],
+            )
         episodes, env_cfgs, skipped = evaluate_runs(run_dirs, args, progress)
         if episodes.empty:
             raise SystemExit(f"evoctl eval: none of the {len(run_dirs)} run(s) could be evaluated")
@@ -762,7 +647,11 @@ def main(argv: Sequence[str]) -> None:
                 weak.gap,
                 weak.half_width,
             )
-        written = write_outputs(episodes, summary, args, problems + skipped)
+        try:
+            written = write_outputs(episodes, summary, args, problems + skipped, origin)
+        except OSError as err:  # out made read-only, or full, during the evaluation
+            where = err.filename or args.out
+            raise SystemExit(f"evoctl eval: cannot write {where} ({err.strerror or err})") from None
         for line in problems + skipped:
             log.warning("not evaluated: %s", line)
         log.info(

@@ -82,10 +82,11 @@ def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
     fig.savefig(path, dpi=100, metadata={"Software": None})
 
 
-def plot_scores(summary: pd.DataFrame, path: Path) -> None:
+def plot_scores(summary: pd.DataFrame, path: Path, fixed_references: bool = False) -> None:
     """scores.png: grouped bars of the normalized score per env and method with their 95% CIs; a method
     without a score on an env (no J_best there) is marked n/a. The legend sits right of the axes, so long
-    variant labels (`mlp{pgpe.generations=2}`) take no room from the bars."""
+    variant labels (`mlp{pgpe.generations=2}`) take no room from the bars. fixed_references: J_random and
+    J_best came from a `reference=` CSV, which the title says."""
     methods = scores.method_order(summary["method"])
     envs = scores.env_order(summary["env"])
     width = 0.8 / len(methods)
@@ -117,7 +118,11 @@ def plot_scores(summary: pd.DataFrame, path: Path) -> None:
     tilt = len(envs) > 4
     ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if tilt else 0, ha="right" if tilt else "center")
     ax.set_ylabel("normalized score R (95% CI)")
-    ax.set_title("0 = random torques, 100 = best non-EvoControl method")
+    ax.set_title(
+        "0 and 100: the reference CSV's J_random and J_best"
+        if fixed_references
+        else "0 = random torques, 100 = best non-EvoControl method"
+    )
     ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path, dpi=120, bbox_inches="tight", metadata={"Software": None})

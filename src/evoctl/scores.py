@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import scipy.stats
 
 EPISODE_COLUMNS = (
     "env",
@@ -110,7 +109,12 @@ def compute_ci(values, student: bool = False) -> tuple[float, float, float]:
     mean = float(x.mean())
     if x.size < 2:
         return mean, math.nan, math.nan
-    quantile = float(scipy.stats.t.ppf(0.975, x.size - 1)) if student else Z_95
+    if student:
+        import scipy.stats  # here: a second of imports that `evoctl eval`'s checks of its arguments skip
+
+        quantile = float(scipy.stats.t.ppf(0.975, x.size - 1))
+    else:
+        quantile = Z_95
     half = quantile * float(x.std(ddof=1)) / math.sqrt(x.size)
     return mean, mean - half, mean + half
 
@@ -356,15 +360,19 @@ def reversed_references(references: pd.DataFrame) -> pd.DataFrame:
 def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
     """Per env (of `compute_summary`'s frame) where J_best's own 95% CI half-width is at least
     |J_best - J_random| > 0: R's unit is then not known to better than 100%, and every score's CI is wider
-    than the gap it measures. Columns env, gap (J_best - J_random), half_width. Envs whose J_best came from a
-    reference CSV (its CI unknown here) are left out, unless this evaluation's row of its method has the same
-    mean return (the same runs and episodes)."""
+    than the gap it measures. The half-width is the wider of its pooled CI's and, with two seeds or more, its
+    CI's over seeds (the one a rerun with other seeds varies by, several times the pooled one's with a few
+    seeds). Columns env, gap (J_best - J_random), half_width. Envs whose J_best came from a reference CSV
+    (its CI unknown here) are left out, unless this evaluation's row of its method has the same mean return
+    (the same runs and episodes)."""
     own = (summary["method"] == summary["best_baseline_method"]) & (
         summary["mean_return"] == summary["best_baseline_return"]
     )
     best = summary[own].drop_duplicates("env")
     gap = best["best_baseline_return"] - best["random_return"]
-    half_width = (best["return_ci_high"] - best["return_ci_low"]) / 2
+    pooled = (best["return_ci_high"] - best["return_ci_low"]) / 2
+    seeds = (best["return_seed_ci_high"] - best["return_seed_ci_low"]) / 2  # NaN with one seed
+    half_width = np.fmax(pooled, seeds)
     weak = np.isfinite(gap) & (gap != 0) & (half_width >= gap.abs())
     table = pd.DataFrame({"env": best["env"], "gap": gap, "half_width": half_width})
     return table[weak].reset_index(drop=True)
