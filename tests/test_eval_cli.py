@@ -350,6 +350,7 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
             str(tmp_path / "s1" / "a-seed0"),
             str(tmp_path / "nothing"),
             str(tmp_path / "gone"),
+            str(tmp_path / "gone*"),
             str(tmp_path / "conf"),
             str(tmp_path / "killed"),
         ]
@@ -364,6 +365,7 @@ def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):
         f"runs={tmp_path / 's1' / '*.yaml'}: matches no directory",
         f"{tmp_path / 'nothing'}: {nothing}",
         f"runs={tmp_path / 'gone'}: no such file or directory",
+        f"runs={tmp_path / 'gone*'}: matches nothing",
         f"{tmp_path / 'conf'}: {nothing}",
     ]
 

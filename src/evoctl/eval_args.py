@@ -122,7 +122,8 @@ def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
         matches = [expanded] if literal else sorted(glob.glob(expanded))
         matches = [Path(m) for m in matches if Path(m).exists()]
         if not matches:
-            problems.append(f"runs={pattern}: no such file or directory")
+            missing = "no such file or directory" if literal else "matches nothing"
+            problems.append(f"runs={pattern}: {missing}")
             continue
         if not literal:  # a glob's files (a sweep's multirun.yaml beside its runs) are not runs it meant
             if not (matches := [m for m in matches if m.is_dir()]):

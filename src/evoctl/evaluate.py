@@ -585,6 +585,8 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
         log.info(
             "%d run(s), %d episodes each, seed %d -> %s", len(run_dirs), args.episodes, args.seed, args.out
         )
+        if args.episodes == 1:
+            log.warning("episodes=1: a run's one episode has no spread, so a method of one seed gets no CI")
         origin = reference_origin(args.reference) if args.reference is not None else None
         if origin is not None and (origin["episodes"], origin["seed"]) != (args.episodes, args.seed):
             log.warning(
