@@ -111,7 +111,13 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     out = root / "out_a"
     episodes = pd.read_csv(out / "episodes.csv")
     assert tuple(episodes.columns) == scores.EPISODE_COLUMNS
-    assert tuple(pd.read_csv(out / "summary.csv").columns) == scores.SUMMARY_COLUMNS
+    summary = pd.read_csv(out / "summary.csv")
+    assert tuple(summary.columns) == scores.SUMMARY_COLUMNS
+    aggregate = pd.read_csv(out / "aggregate.csv")  # one env: each method's aggregate is its score there
+    assert tuple(aggregate.columns) == scores.AGGREGATE_COLUMNS and (aggregate["n_envs"] == 1).all()
+    np.testing.assert_allclose(
+        aggregate["iqm_score"], summary.set_index("method").loc[aggregate["method"]]["normalized_score"]
+    )
     assert len(episodes) == len(RUNS) * EPISODES
     for _, run in episodes.groupby("run_dir"):
         assert list(run["episode"]) == list(range(EPISODES))
@@ -168,7 +174,14 @@ def test_best_baseline_scores_100_random_scores_0_and_cis_contain_means(evaluate
 @pytest.mark.slow
 def test_the_same_seed_gives_the_same_csvs(evaluated):
     root, _ = evaluated
-    for name in ("episodes.csv", "summary.csv", "random_reference.csv", "table.md", "curves.csv"):
+    for name in (
+        "episodes.csv",
+        "summary.csv",
+        "aggregate.csv",
+        "random_reference.csv",
+        "table.md",
+        "curves.csv",
+    ):
         assert (root / "out_a" / name).read_bytes() == (root / "out_b" / name).read_bytes(), name
 
 

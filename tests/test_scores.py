@@ -370,7 +370,8 @@ def test_rows_and_columns_read_in_order_with_numbers_compared_as_numbers():
         if line.startswith("| ")
     ]
     order = scores.env_order(envs)
-    assert rows == ["Environment", *order, "Environment", *order]  # the scores, then the references
+    aggregates = ["*mean over envs*", "*IQM over envs*"]
+    assert rows == ["Environment", *order, *aggregates, "Environment", *order]  # scores, then references
 
 
 def test_safety_violations_are_averaged_per_method_and_tabled_for_safety_tasks_only():
@@ -475,3 +476,33 @@ def test_scores_png_draws_n_a_and_missing_methods_without_warnings(tmp_path):
         plots.plot_scores(summary, tmp_path / "scores.png")
     width, height = Image.open(tmp_path / "scores.png").size
     assert width > 6.0 * 120 > height  # the 6-inch figure at 120 dpi (cropped tight), and the legend beside
+
+
+def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods():
+    """aggregate.csv and table.md's last rows: a method's scores over the envs; n/a where it misses an env."""
+    runs = {}
+    # pd scores 100 on all five envs (the best baseline); mlp 150, 50, 120, 110, 900 (one outlier);
+    # torque is not run on walker2d
+    envs = ("ant", "halfcheetah", "hopper", "reacher", "walker2d")
+    for env, mlp in zip(envs, (150, 50, 120, 110, 900), strict=True):
+        runs[(env, "pd", 0)] = [10.0, 10.0]
+        runs[(env, "mlp", 0)] = [mlp / 10, mlp / 10]
+        if env != "walker2d":
+            runs[(env, "torque", 0)] = [5.0, 5.0]
+    method_returns = scores.compute_method_returns(make_episodes(runs))
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, dict.fromkeys(envs, 0.0))
+    )
+    aggregate = scores.aggregate_scores(summary).set_index("method")
+    assert tuple(aggregate.reset_index().columns) == scores.AGGREGATE_COLUMNS
+    assert aggregate.loc["mlp", "mean_score"] == pytest.approx(266.0)
+    assert aggregate.loc["mlp", "median_score"] == pytest.approx(120.0)
+    assert aggregate.loc["mlp", "iqm_score"] == pytest.approx((110 + 120 + 150) / 3)  # 1 cut from each end
+    assert aggregate.loc["pd", "iqm_score"] == pytest.approx(100.0)
+    assert (aggregate.loc["torque", ["n_envs_scored", "n_envs"]] == [4, 5]).all()
+    assert np.isnan(aggregate.loc["torque", ["mean_score", "median_score", "iqm_score"]].astype(float)).all()
+    lines = scores.format_table(summary).splitlines()
+    assert "| *mean over envs* | 100.0 | n/a (4 of 5) | 266.0 |" in lines
+    assert "| *IQM over envs* | 100.0 | n/a (4 of 5) | 126.7 |" in lines
+    one_env = summary[summary["env"] == "ant"]
+    assert "over envs*" not in scores.format_table(one_env)

@@ -19,10 +19,11 @@ VALID_ARGS = ("runs", "episodes", "out", "seed", "reference", "overwrite")
 USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eval] [seed=0] [reference=<csv>]
                    [overwrite=false]
 
-  runs       run directories (config.yaml + checkpoints/) or sweep directories holding them; comma-separated,
-             globs allowed (quote them), may be repeated
+  runs       run directories (config.yaml and checkpoints/ or versions.json) or sweep directories holding
+             them; comma-separated, globs allowed (quote them), may be repeated
   episodes   evaluation episodes per checkpoint (positive int)
-  out        output directory: episodes.csv, summary.csv, table.md, scores.png, curves, eval.json
+  out        output directory: episodes.csv, summary.csv, aggregate.csv, table.md, scores.png, curves,
+             eval.json
   seed       the evaluation seed: episode keys are split from it, the same for every run
   reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
              earlier summary.csv, to compare across sweeps
@@ -31,6 +32,7 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
 OUTPUT_FILES = (
     "episodes.csv",
     "summary.csv",
+    "aggregate.csv",  # each method's mean, median and IQM of its scores over the envs
     "table.md",
     "scores.png",
     "curves.csv",

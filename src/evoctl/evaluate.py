@@ -520,6 +520,7 @@ def write_outputs(
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
+    scores.aggregate_scores(summary).to_csv(args.out / "aggregate.csv", index=False)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
     (args.out / "table.md").write_text(scores.format_table(summary, title, args.reference, origin))
     plot_scores(summary, args.out / "scores.png", fixed_references=args.reference is not None)

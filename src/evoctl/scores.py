@@ -378,6 +378,51 @@ def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
     return table[weak].reset_index(drop=True)
 
 
+AGGREGATE_COLUMNS = ("method", "n_envs_scored", "n_envs", "mean_score", "median_score", "iqm_score")
+
+
+def aggregate_scores(summary: pd.DataFrame) -> pd.DataFrame:
+    """aggregate.csv (AGGREGATE_COLUMNS): per method, in table order, its normalized scores R over the envs
+    of the evaluation: on how many of them it has a finite score, and their mean, median and interquartile
+    mean (the mean of the middle half, rliable's IQM: robust to one env's outlying score). NaN unless the
+    method is scored on every env, since an aggregate over other envs would not compare."""
+    import scipy.stats  # (see `mean_ci`)
+
+    envs = env_order(summary["env"])
+    rows = []
+    for method in method_order(summary["method"]):
+        score = summary[summary["method"] == method].set_index("env")["normalized_score"].astype(float)
+        x = score.reindex(envs).to_numpy()
+        complete = bool(np.isfinite(x).all())
+        rows.append(
+            {
+                "method": method,
+                "n_envs_scored": int(np.isfinite(x).sum()),
+                "n_envs": len(envs),
+                "mean_score": float(x.mean()) if complete else math.nan,
+                "median_score": float(np.median(x)) if complete else math.nan,
+                "iqm_score": float(scipy.stats.trim_mean(x, 0.25)) if complete else math.nan,
+            }
+        )
+    return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
+
+
+def _aggregate_rows(aggregate: pd.DataFrame, methods: list[str]) -> list[str]:
+    """table.md's rows of `aggregate_scores`, under the envs' (with two envs or more)."""
+    by_method = aggregate.set_index("method")
+    lines = []
+    for label, column in (("mean", "mean_score"), ("IQM", "iqm_score")):
+        cells = []
+        for method in methods:
+            r = by_method.loc[method]
+            if np.isfinite(r[column]):
+                cells.append(f"{r[column]:.1f}")
+            else:
+                cells.append(f"n/a ({int(r['n_envs_scored'])} of {int(r['n_envs'])})")
+        lines.append(f"| *{label} over envs* | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _number(value: float) -> str:
     return f"{value:.3f}" if np.isfinite(value) else "n/a"
 
@@ -434,6 +479,8 @@ def format_table(
     envs = env_order(summary["env"])
     cells = summary.set_index(["env", "method"])
     lines = [f"# {title}", "", *_score_table(cells, envs, methods, seeds=False)]
+    if len(envs) > 1:
+        lines += _aggregate_rows(aggregate_scores(summary), methods)
     refs = summary.drop_duplicates("env").set_index("env").loc[envs]
     flipped = reversed_references(refs.reset_index())
     level = flipped["best_baseline_return"] == flipped["random_return"]
@@ -443,7 +490,13 @@ def format_table(
         "",
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
-        "seeds ± the 95% CI half-width (normal approximation).",
+        "seeds ± the 95% CI half-width (normal approximation)."
+        + (
+            " Under the envs: each method's mean and interquartile mean (IQM, of the middle half) of its "
+            "scores over the envs (aggregate.csv), n/a where it has no score on some env."
+            if len(envs) > 1
+            else ""
+        ),
         *(
             [
                 "",
