@@ -28,6 +28,7 @@ from evoctl.evaluate import (
     method_name,
     parse_args,
     reference_origin,
+    variant_configs,
 )
 
 EPISODES = 8
@@ -415,6 +416,20 @@ def test_variant_labels_name_the_fewest_keys_that_tell_the_configs_apart():
         Path("b"): "torque{budget.sections=4,ppo.learning_rate=0.001}",
         Path("c"): "torque{budget.sections=8,ppo.learning_rate=0.0003}",
     }
+    # a search over three PGPE keys at once is labelled by one; eval.json's method_configs has all three
+    pgpe = lambda pop, rollouts, gens: dataclasses.replace(
+        TrainConfig(),
+        pgpe=dataclasses.replace(TrainConfig().pgpe, pop_size=pop, rollouts=rollouts, generations=gens),
+    )
+    searched = [(Path("s"), pgpe(64, 4, 4)), (Path("t"), pgpe(256, 8, 8)), (Path("u"), pgpe(256, 8, 8))]
+    labels = method_labels(searched)
+    assert labels[Path("s")] == "mlp{pgpe.generations=4}" and labels[Path("t")] == "mlp{pgpe.generations=8}"
+    assert variant_configs(searched, labels) == {
+        "mlp{pgpe.generations=4}": {"pgpe.generations": 4, "pgpe.pop_size": 64, "pgpe.rollouts": 4},
+        "mlp{pgpe.generations=8}": {"pgpe.generations": 8, "pgpe.pop_size": 256, "pgpe.rollouts": 8},
+    }
+    alone = [(Path("a"), lr(1e-3, 8))]
+    assert variant_configs(alone, method_labels(alone)) == {}  # no variants
 
 
 def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():

@@ -420,7 +420,24 @@ def evaluate_runs(
     episodes = (
         pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(scores.EPISODE_COLUMNS))
     )
-    return episodes, env_cfgs, skipped
+    variants = variant_configs([(run_dir, cfg) for run_dir, cfg, _ in evaluated if run_dir in kept], labels)
+    return episodes, env_cfgs, skipped, variants
+
+
+def variant_configs(runs: list[tuple[Path, TrainConfig]], labels: dict[Path, str]) -> dict[str, dict]:
+    """Per variant label (`mlp{pgpe.generations=8}`), every key in which the runs of its method differ, with
+    its value: a label names only the fewest keys that tell them apart (eval.json's `method_configs`)."""
+    groups: dict[str, list[tuple[str, dict]]] = {}
+    for run_dir, cfg in runs:
+        groups.setdefault(method_name(cfg), []).append((labels[run_dir], _training_keys(cfg)))
+    variants = {}
+    for members in groups.values():
+        keys = sorted({k for _, flat in members for k in flat})
+        differ = [k for k in keys if len({repr(flat.get(k)) for _, flat in members}) > 1]
+        for label, flat in members:
+            if differ:
+                variants[label] = {k: flat.get(k) for k in differ}
+    return dict(sorted(variants.items()))
 
 
 def _training_keys(cfg: TrainConfig) -> dict[str, object]:
@@ -513,16 +530,29 @@ def write_outputs(
     args: EvalArgs,
     not_evaluated: list[str],
     origin: dict | None = None,
+    variants: dict[str, dict] | None = None,
 ) -> list[str]:
     """Writes OUTPUT_FILES into args.out; returns those written (curves.png needs a run's metrics.csv).
     not_evaluated: a line per run found but not scored, for eval.json; origin: `reference_origin` of
-    args.reference."""
+    args.reference; variants: `variant_configs`."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
     scores.aggregate_scores(summary).to_csv(args.out / "aggregate.csv", index=False)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
-    (args.out / "table.md").write_text(scores.format_table(summary, title, args.reference, origin))
+    table = scores.format_table(summary, title, args.reference, origin)
+    hidden = {
+        label: keys for label, keys in (variants or {}).items() if any(f"{k}=" not in label for k in keys)
+    }
+    if hidden:  # a label names fewer keys than its runs differ in
+        every = "; ".join(
+            f"{label}: {', '.join(f'{k}={v}' for k, v in keys.items())}" for label, keys in hidden.items()
+        )
+        table = (
+            f"{table.rstrip()}\n\nA variant's label names the fewest keys that tell its method's runs apart; "
+            f"they differ in more (eval.json's `method_configs`): {every}.\n"
+        )
+    (args.out / "table.md").write_text(table)
     plot_scores(summary, args.out / "scores.png", fixed_references=args.reference is not None)
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
     curves.to_csv(args.out / "curves.csv", index=False)
@@ -537,6 +567,7 @@ def write_outputs(
         "cwd": str(Path.cwd()),  # where the relative paths of args are
         "runs_scored": sorted(episodes["run_dir"].astype(str).unique()),
         "not_evaluated": not_evaluated,
+        "method_configs": variants or {},  # per variant label, every key its method's runs differ in
         "reference_origin": origin,  # the episodes and seed of the eval that wrote args.reference, if known
         "environment": environment_info(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -602,7 +633,7 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                 origin["episodes"],
                 origin["seed"],
             )
-        episodes, env_cfgs, skipped = evaluate_runs(run_dirs, args, progress)
+        episodes, env_cfgs, skipped, variants = evaluate_runs(run_dirs, args, progress)
         if episodes.empty:
             raise SystemExit(f"evoctl eval: none of the {len(run_dirs)} run(s) could be evaluated")
         method_returns = scores.compute_method_returns(episodes)
@@ -651,7 +682,7 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                 weak.half_width,
             )
         try:
-            written = write_outputs(episodes, summary, args, problems + skipped, origin)
+            written = write_outputs(episodes, summary, args, problems + skipped, origin, variants)
         except OSError as err:  # out made read-only, or full, during the evaluation
             where = err.filename or args.out
             raise SystemExit(f"evoctl eval: cannot write {where} ({err.strerror or err})") from None
