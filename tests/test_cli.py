@@ -86,7 +86,8 @@ try:
     runpy.run_module("evoctl", run_name="__main__")
 except SystemExit as exit:  # the refusal's message is its code
     print(exit.code, file=sys.stderr)
-    print("LOADED", exit.code != 0, sorted(m for m in ("jax", "brax", "mujoco", "orbax") if m in sys.modules))
+    heavy = ("jax", "brax", "mujoco", "orbax", *sys.argv[1:2] == ["eval"] and ("scipy",) or ())
+    print("LOADED", exit.code != 0, sorted(m for m in heavy if m in sys.modules))
 """
 
 

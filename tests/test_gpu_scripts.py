@@ -31,6 +31,7 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
     assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert returned == [
+        "aggregate.csv",
         "curves.csv",
         "curves.png",
         "episodes.csv",

@@ -506,3 +506,10 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     assert "| *IQM over envs* | 100.0 | n/a (4 of 5) | 126.7 |" in lines
     one_env = summary[summary["env"] == "ant"]
     assert "over envs*" not in scores.format_table(one_env)
+    # random torques beat every baseline on walker2d (R reversed there): no method's aggregate counts it
+    flipped = scores.compute_summary(
+        method_returns,
+        scores.compute_references(method_returns, {**dict.fromkeys(envs, 0.0), "walker2d": 50.0}),
+    )
+    aggregate = scores.aggregate_scores(flipped).set_index("method")
+    assert (aggregate["n_envs_scored"] == 4).all() and aggregate["mean_score"].isna().all()

@@ -30,6 +30,7 @@ from evoctl.rundir import (  # noqa: F401 (the names of a run's files, also evoc
     VERSIONS_FILE,
     check_checkpoint_dir,
     check_layout,
+    check_restartable,
     is_run_dir,
 )
 
@@ -52,16 +53,7 @@ def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
     if need_checkpoint and latest is None:
         raise ValueError(f"resume={run_dir}: no complete checkpoint under {run_dir / CHECKPOINT_DIR}")
     if latest is None:  # only a run killed before its first checkpoint may start over
-        if not is_run_dir(run_dir):
-            raise ValueError(
-                f"resume={run_dir}: not an evoctl run directory (a {CONFIG_FILE} without {VERSIONS_FILE} "
-                f"or {CHECKPOINT_DIR}/)"
-            )
-        if (run_dir / SUMMARY_FILE).is_file():
-            raise ValueError(
-                f"resume={run_dir}: the run finished ({SUMMARY_FILE}) but its checkpoints are gone; "
-                "nothing to resume from (train it again in another directory)"
-            )
+        check_restartable(run_dir)
 
 
 def _not_read_only_notice(record: logging.LogRecord) -> bool:

@@ -151,7 +151,8 @@ def check_out(args: EvalArgs) -> None:
             f"out={args.out} is a training run's directory (its own curves.png and files would be mixed with "
             "the evaluation's); choose another out="
         )
-    blocked = [name for name in (*OUTPUT_FILES, LOG_FILE, RANDOM_CACHE_FILE) if (args.out / name).is_dir()]
+    # (a directory at RANDOM_CACHE_FILE reads as no cache, and its write fails with a warning)
+    blocked = [name for name in (*OUTPUT_FILES, LOG_FILE) if (args.out / name).is_dir()]
     if blocked:
         are = "is a directory" if len(blocked) == 1 else "are directories"
         raise UsageError(

@@ -349,9 +349,10 @@ def _reporting(out: Path):
 
 def evaluate_runs(
     run_dirs: list[Path], args: EvalArgs, progress
-) -> tuple[pd.DataFrame, dict[str, EnvConfig], list[str]]:
+) -> tuple[pd.DataFrame, dict[str, EnvConfig], list[str], dict[str, dict]]:
     """Restores and evaluates every run. Returns the episode rows of the evaluated ones (`env`: the env's
-    row, `env_label`), the env config of each row (J_random's) and a line per skipped run."""
+    row, `env_label`), the env config of each row (J_random's), a line per skipped run and the keys of
+    each variant label (`variant_configs`)."""
     frames, skipped, evaluated = [], [], []
     # One training counts once: per _training_identity, the run scored for it, the one trained furthest
     # (the first by path on a tie; run_dirs are sorted). A copy trained no further than it is skipped
@@ -513,13 +514,19 @@ def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:
 
 
 def reference_origin(reference: Path) -> dict | None:
-    """The `episodes` and `seed` of the evaluation that wrote the `reference=` CSV, where it is an earlier
-    summary.csv whose eval.json is beside it (and names that directory as its out); None otherwise."""
+    """The `episodes` and `seed` the references of the `reference=` CSV were measured over, where it is an
+    earlier summary.csv whose eval.json is beside it (and names that directory as its out): that
+    evaluation's, or, if it took its references from a `reference=` itself, the origin it recorded. None
+    where unknown."""
     try:
         record = json.loads((reference.parent / "eval.json").read_text())
         wrote = (Path(record["cwd"]) / record["args"]["out"]).resolve()
-        origin = {key: int(record["args"][key]) for key in ("episodes", "seed")}
-    except (OSError, ValueError, KeyError, TypeError):
+        if record["args"].get("reference") is not None:  # its references were not its own
+            chained = record.get("reference_origin")
+            origin = {key: int(chained[key]) for key in ("episodes", "seed")} if chained else None
+        else:
+            origin = {key: int(record["args"][key]) for key in ("episodes", "seed")}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
     return origin if wrote == reference.parent.resolve() and reference.name == "summary.csv" else None
 

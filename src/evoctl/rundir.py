@@ -27,8 +27,9 @@ def check_checkpoint_dir(run_dir: Path) -> None:
 
 
 def check_layout(run_dir: Path) -> None:
-    """Raises ValueError unless `run_dir` is a directory with a saved config and no checkpoints/ file: the
-    checks of `checkpoint.check_run_dir` that need no listing of its checkpoints."""
+    """Raises ValueError unless `run_dir` is a directory with a saved config and no checkpoints/ file, and,
+    without a checkpoints/ directory, a run that may start over: the checks of `checkpoint.check_run_dir`
+    that need no listing of its checkpoints."""
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
         raise ValueError(f"resume={run_dir}: a file, not a run directory")
@@ -37,3 +38,20 @@ def check_layout(run_dir: Path) -> None:
     check_checkpoint_dir(run_dir)
     if not (run_dir / CONFIG_FILE).is_file():
         raise ValueError(f"resume={run_dir}: not an evoctl run directory (no {CONFIG_FILE})")
+    if not (run_dir / CHECKPOINT_DIR).is_dir():  # no checkpoint, surely
+        check_restartable(run_dir)
+
+
+def check_restartable(run_dir: Path) -> None:
+    """Raises ValueError unless a run without a complete checkpoint may start over: one killed before its
+    first, not a folder of configs nor a finished run whose checkpoints are gone."""
+    if not is_run_dir(run_dir):
+        raise ValueError(
+            f"resume={run_dir}: not an evoctl run directory (a {CONFIG_FILE} without {VERSIONS_FILE} "
+            f"or {CHECKPOINT_DIR}/)"
+        )
+    if (run_dir / SUMMARY_FILE).is_file():
+        raise ValueError(
+            f"resume={run_dir}: the run finished ({SUMMARY_FILE}) but its checkpoints are gone; "
+            "nothing to resume from (train it again in another directory)"
+        )

@@ -384,15 +384,19 @@ AGGREGATE_COLUMNS = ("method", "n_envs_scored", "n_envs", "mean_score", "median_
 def aggregate_scores(summary: pd.DataFrame) -> pd.DataFrame:
     """aggregate.csv (AGGREGATE_COLUMNS): per method, in table order, its normalized scores R over the envs
     of the evaluation: on how many of them it has a finite score, and their mean, median and interquartile
-    mean (the mean of the middle half, rliable's IQM: robust to one env's outlying score). NaN unless the
-    method is scored on every env, since an aggregate over other envs would not compare."""
-    import scipy.stats  # (see `mean_ci`)
+    mean (the mean of the middle half, rliable's IQM: robust to one env's outlying score; with fewer than
+    four envs it cuts none). NaN unless the method is scored on every env, since an aggregate over other envs
+    would not compare; an env where J_best < J_random (R reversed: a higher score is a lower return) counts
+    as not scored."""
+    import scipy.stats  # (see `compute_ci`)
 
     envs = env_order(summary["env"])
+    reversed_envs = set(reversed_references(summary.drop_duplicates("env"))["env"])
     rows = []
     for method in method_order(summary["method"]):
         score = summary[summary["method"] == method].set_index("env")["normalized_score"].astype(float)
-        x = score.reindex(envs).to_numpy()
+        x = score.reindex(envs).to_numpy(copy=True)
+        x[[env in reversed_envs for env in envs]] = math.nan
         complete = bool(np.isfinite(x).all())
         rows.append(
             {

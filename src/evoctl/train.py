@@ -768,7 +768,8 @@ def _train_in(
     substeps = trainer.bilevel.substeps
     ppo_batch = cfg.ppo.batch_size
     total_sim = trainer.total_sim_steps()
-    if warning := long_on_cpu_warning(total_sim, jax.default_backend()):
+    done = meta["counters"]["sim_steps"] if start and meta is not None else 0  # a resume: what is left
+    if warning := long_on_cpu_warning(total_sim - done, jax.default_backend()):
         log.warning(warning)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
