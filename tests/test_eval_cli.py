@@ -223,7 +223,7 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     refused = evoctl("eval", f"runs={root / 'sweep'}", f"out={out}", cwd=root, timeout=120)
     assert refused.returncode != 0
-    assert "already holds episodes.csv, summary.csv, table.md, scores.png" in refused.stderr
+    assert "already holds episodes.csv, summary.csv, aggregate.csv, table.md, scores.png" in refused.stderr
     assert "overwrite=true" in refused.stderr and "Traceback" not in refused.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     pd_run = root / "sweep" / PD_RUN
