@@ -1,6 +1,7 @@
 """The `evoctl` entry point: envs table, help, unknown commands, a bad value refused before JAX loads."""
 
 import json
+import shutil
 
 from evoctl_cli import run_evoctl, run_python
 
@@ -86,7 +87,7 @@ try:
     runpy.run_module("evoctl", run_name="__main__")
 except SystemExit as exit:  # the refusal's message is its code
     print(exit.code, file=sys.stderr)
-    heavy = ("jax", "brax", "mujoco", "orbax", *sys.argv[1:2] == ["eval"] and ("scipy",) or ())
+    heavy = ["jax", "brax", "mujoco", "orbax"] + (["scipy"] if sys.argv[1] == "eval" else [])
     print("LOADED", exit.code != 0, sorted(m for m in heavy if m in sys.modules))
 """
 
@@ -110,17 +111,22 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
 
 
 def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path):
-    """`resume=` a missing path, a file, a folder without a saved config, a run swept or given overrides the
-    saved config would ignore: refused before JAX and Orbax load (their listing of checkpoints comes next)."""
+    """`resume=` a missing path, a file, a folder without a saved config or with one but nothing training
+    writes, a run swept or given overrides the saved config would ignore: refused before JAX and Orbax load
+    (their listing of checkpoints comes next)."""
     (tmp_path / "a_file").write_text("")
     (tmp_path / "no_config").mkdir()
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.yaml").write_text("seed: 0\n")
+    (tmp_path / "configs").mkdir()
+    shutil.copy(run / "config.yaml", tmp_path / "configs")
+    (run / "versions.json").write_text("{}")  # killed before its first checkpoint: it may start over
     cases = [
         ([f"resume={tmp_path / 'missing'}"], "missing: no such directory"),
         ([f"resume={tmp_path / 'a_file'}"], "a_file: a file, not a run directory"),
         ([f"resume={tmp_path / 'no_config'}"], "no_config: not an evoctl run directory (no config.yaml)"),
+        ([f"resume={tmp_path / 'configs'}"], "configs: not an evoctl run directory (a config.yaml without"),
         ([f"resume={run}", "-m"], "continues one run and cannot be swept"),
         ([f"resume={run}", "seed=3"], "these overrides would be ignored: seed=3"),
     ]
