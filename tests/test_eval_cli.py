@@ -15,18 +15,16 @@ from evoctl_cli import run_evoctl
 from evoctl import checkpoint, scores
 from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env, make_options
+from evoctl.eval_args import UsageError, find_runs, parse_args
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
-    UsageError,
     _training_identity,
     env_label,
     env_options,
     episode_keys,
-    find_runs,
     make_random_rollout,
     method_labels,
     method_name,
-    parse_args,
     reference_origin,
     variant_configs,
 )

@@ -42,17 +42,7 @@ from evoctl.config import (
 )
 from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
-from evoctl.eval_args import (  # noqa: F401 (the command line's names, also evoctl.evaluate's)
-    LOG_FILE,
-    OUTPUT_FILES,
-    RANDOM_CACHE_FILE,
-    USAGE,
-    EvalArgs,
-    UsageError,
-    find_runs,
-    parse_args,
-    prepare,
-)
+from evoctl.eval_args import LOG_FILE, OUTPUT_FILES, RANDOM_CACHE_FILE, EvalArgs, prepare
 from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, environment_info, restore_train_state
 
@@ -428,17 +418,22 @@ def evaluate_runs(
 def variant_configs(runs: list[tuple[Path, TrainConfig]], labels: dict[Path, str]) -> dict[str, dict]:
     """Per variant label (`mlp{pgpe.generations=8}`), every key in which the runs of its method differ, with
     its value: a label names only the fewest keys that tell them apart (eval.json's `method_configs`)."""
-    groups: dict[str, list[tuple[str, dict]]] = {}
-    for run_dir, cfg in runs:
-        groups.setdefault(method_name(cfg), []).append((labels[run_dir], _training_keys(cfg)))
     variants = {}
-    for members in groups.values():
+    for members in _method_groups(runs).values():
         keys = sorted({k for _, flat in members for k in flat})
         differ = [k for k in keys if len({repr(flat.get(k)) for _, flat in members}) > 1]
-        for label, flat in members:
+        for run_dir, flat in members:
             if differ:
-                variants[label] = {k: flat.get(k) for k in differ}
+                variants[labels[run_dir]] = {k: flat.get(k) for k in differ}
     return dict(sorted(variants.items()))
+
+
+def _method_groups(runs: list[tuple[Path, TrainConfig]]) -> dict[str, list[tuple[Path, dict]]]:
+    """The runs by `method_name`, each with its `_training_keys`."""
+    groups: dict[str, list[tuple[Path, dict]]] = {}
+    for run_dir, cfg in runs:
+        groups.setdefault(method_name(cfg), []).append((run_dir, _training_keys(cfg)))
+    return groups
 
 
 def _training_keys(cfg: TrainConfig) -> dict[str, object]:
@@ -460,11 +455,8 @@ def method_labels(runs: list[tuple[Path, TrainConfig]]) -> dict[Path, str]:
     (`_telling_keys`): `mlp{pgpe.generations=2}`, `pd{budget.name=smoke}`. So an ablation sweep's variants
     are scored apart, never pooled as seeds of one method, and a method is one column of the table across
     its envs."""
-    groups: dict[str, list[tuple[Path, dict]]] = {}
-    for run_dir, cfg in runs:
-        groups.setdefault(method_name(cfg), []).append((run_dir, _training_keys(cfg)))
     labels = {}
-    for method, members in groups.items():
+    for method, members in _method_groups(runs).items():
         keys = sorted({k for _, flat in members for k in flat})
         differ = _telling_keys(keys, [flat for _, flat in members])
         for run_dir, flat in members:
