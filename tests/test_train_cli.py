@@ -158,8 +158,9 @@ def test_resume_of_a_run_whose_config_is_empty_or_a_list_says_so(tmp_path, text)
 
 
 def assert_each_phase_compiled_once(result) -> None:
-    """JAX_LOG_COMPILES output: train_chunk, pgpe_phase and evaluate compiled once each, none again on the
-    main thread after compiling ahead."""
+    """JAX_LOG_COMPILES output: train_chunk, pgpe_phase and evaluate compiled once each (or read once from
+    the suite's persistent cache: JAX logs a hit as a compilation too), none again on the main thread after
+    compiling ahead."""
     assert result.returncode == 0, result.stderr[-3000:]
     output = result.stderr + result.stdout
     for phase in ("train_chunk", "pgpe_phase", "evaluate"):
@@ -167,8 +168,7 @@ def assert_each_phase_compiled_once(result) -> None:
     assert "compiling it again" not in output  # no fallback from the phases compiled ahead
 
 
-# the compilations are counted where they happen: the persistent cache off
-COUNT_COMPILES = {"JAX_LOG_COMPILES": "1", "EVOCTL_COMPILATION_CACHE": ""}
+COUNT_COMPILES = {"JAX_LOG_COMPILES": "1"}
 
 
 @pytest.mark.slow
