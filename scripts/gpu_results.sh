@@ -9,8 +9,8 @@
 #
 # A run that would start with less than RUN_S seconds left is not started; one stopped at the deadline keeps its
 # latest checkpoint, which eval scores as unfinished (n_unfinished in summary.csv, † in table.md). The eval's time is reserved
-# (EVAL_S). $OUT gets table.md, summary.csv, aggregate.csv, episodes.csv, scores.png, curves.csv, curves.png and results.tgz (every log and run
-# directory less its checkpoints): the device machine returns at most 8 files.
+# (EVAL_S). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz
+# (every log and run directory less its checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
 # 0.9 / JOBS of its memory: one run's compilation (host CPUs) and host work then overlap another's GPU work,
@@ -54,6 +54,6 @@ timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="
 echo "eval: rc $? at $(($(date +%s) - t0)) s"
 cat "$W/gpu.txt" "$W/eval/table.md" 2>/dev/null
 grep -h '"wall_s"' "$W"/runs/*/summary.json 2>/dev/null
-cp "$W"/eval/{table.md,summary.csv,aggregate.csv,episodes.csv,scores.png,curves.csv,curves.png} "$OUT"/ 2>/dev/null
+cp "$W"/eval/{table.md,summary.csv,aggregate.csv,differences.csv,episodes.csv,scores.png,curves.png} "$OUT"/ 2>/dev/null
 tar czf "$OUT/results.tgz" --exclude=checkpoints -C "$W" .
 ls "$OUT"

@@ -117,6 +117,11 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     np.testing.assert_allclose(
         aggregate["iqm_score"], summary.set_index("method").loc[aggregate["method"]]["normalized_score"]
     )
+    differences = pd.read_csv(out / "differences.csv")  # the two others against the best baseline, one seed
+    assert tuple(differences.columns) == scores.DIFFERENCE_COLUMNS and len(differences) == 2
+    best = summary["best_baseline_method"].iloc[0]
+    assert (differences["baseline"] == best).all() and best not in set(differences["method"])
+    assert differences["return_diff_ci_low"].notna().all() and differences["seed_p_value"].isna().all()
     assert len(episodes) == len(RUNS) * EPISODES
     for _, run in episodes.groupby("run_dir"):
         assert list(run["episode"]) == list(range(EPISODES))
@@ -177,6 +182,7 @@ def test_the_same_seed_gives_the_same_csvs(evaluated):
         "episodes.csv",
         "summary.csv",
         "aggregate.csv",
+        "differences.csv",
         "random_reference.csv",
         "table.md",
         "curves.csv",
@@ -221,7 +227,8 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     refused = evoctl("eval", f"runs={root / 'sweep'}", f"out={out}", cwd=root, timeout=120)
     assert refused.returncode != 0
-    assert "already holds episodes.csv, summary.csv, aggregate.csv, table.md, scores.png" in refused.stderr
+    held = "already holds episodes.csv, summary.csv, aggregate.csv, differences.csv, table.md"
+    assert held in refused.stderr
     assert "overwrite=true" in refused.stderr and "Traceback" not in refused.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     pd_run = root / "sweep" / PD_RUN

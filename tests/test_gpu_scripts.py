@@ -32,8 +32,8 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
     returned = sorted(p.name for p in out.iterdir())
     assert returned == [
         "aggregate.csv",
-        "curves.csv",
         "curves.png",
+        "differences.csv",
         "episodes.csv",
         "results.tgz",
         "scores.png",

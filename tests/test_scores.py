@@ -513,3 +513,75 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     )
     aggregate = scores.aggregate_scores(flipped).set_index("method")
     assert (aggregate["n_envs_scored"] == 4).all() and aggregate["mean_score"].isna().all()
+
+
+def test_differences_pair_by_episode_and_compare_seeds_by_welch(episodes):
+    """differences.csv: each method against its env's best baseline (torque: the highest baseline mean),
+    the paired CI from the per-episode differences of the seed-averaged returns, the one over seeds Welch's,
+    both mapped into R by 100 / (J_best - J_random)."""
+    episodes = episodes.copy()
+    episodes.loc[
+        (episodes["method"] == "mlp") & (episodes["episode"] == 3) & (episodes["seed"] == 1), "return"
+    ] = np.nan
+    method_returns = scores.compute_method_returns(episodes)
+    random = {"ant": -5.0, "hopper": 40.0}
+    summary = scores.compute_summary(method_returns, scores.compute_references(method_returns, random))
+    differences = scores.compute_differences(episodes, summary)
+    assert tuple(differences.columns) == scores.DIFFERENCE_COLUMNS
+    assert set(differences["baseline"]) == {"torque"}
+    assert list(differences["method"][differences["env"] == "ant"]) == [
+        "pd",
+        "mlp",
+        "mlp[none]",
+    ]  # table order
+    row = differences.set_index(["env", "method"]).loc[("ant", "mlp")]
+    finite = episodes[np.isfinite(episodes["return"])]
+    ant = finite[finite["env"] == "ant"]
+    per_episode = ant.groupby(["method", "episode"])["return"].mean()
+    d = (per_episode["mlp"] - per_episode["torque"]).to_numpy()
+    half = scipy.stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+    assert row["n_episodes_paired"] == 16 and row["return_diff"] == pytest.approx(d.mean())
+    assert (row["return_diff_ci_low"], row["return_diff_ci_high"]) == pytest.approx(
+        (d.mean() - half, d.mean() + half)
+    )
+    a = ant[ant["method"] == "mlp"].groupby("seed")["return"].mean().to_numpy()
+    b = ant[ant["method"] == "torque"].groupby("seed")["return"].mean().to_numpy()
+    va, vb = a.var(ddof=1) / 3, b.var(ddof=1) / 3
+    df = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 2)  # Welch-Satterthwaite
+    welch = scipy.stats.t.ppf(0.975, df) * np.sqrt(va + vb)
+    diff = a.mean() - b.mean()
+    assert (row["return_diff_seed_ci_low"], row["return_diff_seed_ci_high"]) == pytest.approx(
+        (diff - welch, diff + welch)
+    )
+    assert row["seed_p_value"] == pytest.approx(2 * scipy.stats.t.sf(abs(diff) / np.sqrt(va + vb), df))
+    scale = 100.0 / (summary.loc[0, "best_baseline_return"] - random["ant"])
+    assert row["score_diff"] == pytest.approx(d.mean() * scale)
+    assert row["score_diff_seed_ci_high"] == pytest.approx((diff + welch) * scale)
+    # the mean of the per-episode differences is the difference of the pooled means when every seed has
+    # every episode (pd against torque); the score difference is then the difference of summary's scores
+    pd_row = differences.set_index(["env", "method"]).loc[("hopper", "pd")]
+    scored = summary.set_index(["env", "method"])["normalized_score"]
+    assert pd_row["score_diff"] == pytest.approx(scored[("hopper", "pd")] - scored[("hopper", "torque")])
+    # J_best < J_random reverses R: the score CI's ends swap
+    flipped = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {**random, "ant": 100})
+    )
+    row = scores.compute_differences(episodes, flipped).set_index(["env", "method"]).loc[("ant", "mlp")]
+    assert row["score_diff"] > 0 > row["return_diff"] or row["score_diff"] < 0 < row["return_diff"]
+    assert row["score_diff_ci_low"] <= row["score_diff"] <= row["score_diff_ci_high"]
+    # one seed on a side: no CI over seeds, no p-value; the table shows both tables of differences
+    one_seed = episodes[episodes["seed"] == 0]
+    returns = scores.compute_method_returns(one_seed)
+    summary1 = scores.compute_summary(returns, scores.compute_references(returns, random))
+    single = scores.compute_differences(one_seed, summary1)
+    assert single[["return_diff_seed_ci_low", "seed_p_value"]].isna().all().all()
+    assert single["return_diff_ci_low"].notna().all()
+    table = scores.format_table(summary, differences=differences)
+    assert "| ant | mlp | torque | " in table and "(3 vs 3)" in table
+    assert "| hopper | pd | torque | " in scores.format_table(summary1, differences=single)
+    # an env without a baseline has no row
+    evo_only = episodes[episodes["method"].str.startswith("mlp")]
+    returns = scores.compute_method_returns(evo_only)
+    assert scores.compute_differences(
+        evo_only, scores.compute_summary(returns, scores.compute_references(returns, random))
+    ).empty

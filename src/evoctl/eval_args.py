@@ -22,8 +22,8 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
   runs       run directories (config.yaml and checkpoints/ or versions.json) or sweep directories holding
              them; comma-separated, globs allowed (quote them), may be repeated
   episodes   evaluation episodes per checkpoint (positive int)
-  out        output directory: episodes.csv, summary.csv, aggregate.csv, table.md, scores.png, curves,
-             eval.json
+  out        output directory: episodes.csv, summary.csv, aggregate.csv, differences.csv, table.md,
+             scores.png, curves, eval.json
   seed       the evaluation seed: episode keys are split from it, the same for every run
   reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
              earlier summary.csv, to compare across sweeps
@@ -33,6 +33,7 @@ OUTPUT_FILES = (
     "episodes.csv",
     "summary.csv",
     "aggregate.csv",  # each method's mean, median and IQM of its scores over the envs
+    "differences.csv",  # each method against its env's best baseline: CIs paired by episode and over seeds
     "table.md",
     "scores.png",
     "curves.csv",

@@ -538,8 +538,10 @@ def write_outputs(
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
     scores.aggregate_scores(summary).to_csv(args.out / "aggregate.csv", index=False)
+    differences = scores.compute_differences(episodes, summary)
+    differences.to_csv(args.out / "differences.csv", index=False)
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
-    table = scores.format_table(summary, title, args.reference, origin)
+    table = scores.format_table(summary, title, args.reference, origin, differences)
     hidden = {
         label: keys for label, keys in (variants or {}).items() if any(f"{k}=" not in label for k in keys)
     }

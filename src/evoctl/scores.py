@@ -378,6 +378,88 @@ def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
     return table[weak].reset_index(drop=True)
 
 
+# differences.csv: each method against this call's best baseline on its env (compute_differences)
+DIFFERENCE_COLUMNS = (
+    "env",
+    "method",
+    "baseline",  # the env's best baseline in this call: the highest mean return of its baselines
+    "n_seeds",  # of the method and of the baseline: the seeds with a finite episode
+    "baseline_n_seeds",
+    "n_episodes_paired",  # evaluation episodes (start states) both have a finite return on
+    "return_diff",  # the mean over those episodes of (the method's return - the baseline's), each averaged
+    "return_diff_ci_low",  # over its seeds; its 95% CI paired by episode (Student's t over the episodes)
+    "return_diff_ci_high",
+    "return_diff_seed_ci_low",  # Welch's 95% CI of the difference of the seeds' mean returns
+    "return_diff_seed_ci_high",
+    "seed_p_value",  # Welch's two-sided test over seeds: the method's and the baseline's seed means
+    "score_diff",  # the same differences in R's units: 100 / (J_best - J_random) times the return's
+    "score_diff_ci_low",
+    "score_diff_ci_high",
+    "score_diff_seed_ci_low",
+    "score_diff_seed_ci_high",
+)
+
+
+def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """differences.csv (DIFFERENCE_COLUMNS): per env, every other method against the env's best baseline of
+    this call (a reference CSV's J_best may be of runs not evaluated here; this compares episodes), in
+    summary order [ours].
+
+    Two 95% CIs, as summary.csv has two: paired by evaluation episode (every method meets the same start
+    states, so the pairing takes out how much harder one start is than another, but it counts episodes,
+    not seeds, as the samples), and over training seeds by Welch's t (the seeds of two methods are
+    independent runs: not paired, variances not assumed equal), with its two-sided p-value; NaN where a
+    side has fewer than two seeds. A difference of R is the difference of returns times 100 / (J_best -
+    J_random), its ends swapped where that is negative."""
+    import scipy.stats  # (see `compute_ci`)
+
+    finite = episodes[np.isfinite(episodes["return"].to_numpy(np.float64))]
+    by_episode = finite.groupby(["env", "method", "episode"])["return"].mean()
+    by_seed = finite.groupby(["env", "method", "seed"])["return"].mean()
+    rows = []
+    for env, group in summary.groupby("env", sort=False):
+        baselines = group[~group["method"].map(is_evocontrol) & np.isfinite(group["mean_return"])]
+        if baselines.empty:
+            continue
+        baseline = compute_best_baselines(baselines)["best_baseline_method"].iloc[0]
+        ref = group.iloc[0]
+        span = ref["best_baseline_return"] - ref["random_return"]
+        scale = 100.0 / span if np.isfinite(span) and span != 0 else math.nan
+        base_episodes, base_seeds = by_episode[env][baseline], by_seed[env][baseline]
+        for method in group["method"]:
+            if method == baseline or method not in by_episode[env].index.get_level_values(0):
+                continue
+            paired = pd.concat([by_episode[env][method], base_episodes], axis=1, join="inner")
+            d = (paired.iloc[:, 0] - paired.iloc[:, 1]).to_numpy()
+            diff, low, high = compute_ci(d, student=True)
+            seeds = by_seed[env][method]
+            seed_low = seed_high = p_value = math.nan
+            if len(seeds) > 1 and len(base_seeds) > 1:
+                test = scipy.stats.ttest_ind(seeds, base_seeds, equal_var=False)
+                ci = test.confidence_interval(0.95)
+                seed_low, seed_high, p_value = float(ci.low), float(ci.high), float(test.pvalue)
+            row = {
+                "env": env,
+                "method": method,
+                "baseline": baseline,
+                "n_seeds": len(seeds),
+                "baseline_n_seeds": len(base_seeds),
+                "n_episodes_paired": len(d),
+                "return_diff": diff,
+                "return_diff_ci_low": low,
+                "return_diff_ci_high": high,
+                "return_diff_seed_ci_low": seed_low,
+                "return_diff_seed_ci_high": seed_high,
+                "seed_p_value": p_value,
+                "score_diff": diff * scale,
+            }
+            for kind, ends in (("", (low, high)), ("seed_", (seed_low, seed_high))):
+                mapped = sorted(e * scale for e in ends) if all(np.isfinite(ends)) else [math.nan] * 2
+                row[f"score_diff_{kind}ci_low"], row[f"score_diff_{kind}ci_high"] = mapped
+            rows.append(row)
+    return pd.DataFrame(rows, columns=list(DIFFERENCE_COLUMNS))
+
+
 AGGREGATE_COLUMNS = ("method", "n_envs_scored", "n_envs", "mean_score", "median_score", "iqm_score")
 
 
@@ -468,17 +550,48 @@ def _score_table(cells: pd.DataFrame, envs: list[str], methods: list[str], seeds
     return lines
 
 
+def _interval(low: float, high: float) -> str:
+    return f"[{low:+.1f}, {high:+.1f}]" if np.isfinite(low) and np.isfinite(high) else "n/a"
+
+
+def _difference_rows(differences: pd.DataFrame) -> list[str]:
+    """table.md's table of `compute_differences`: each method against its env's best baseline, in R."""
+    lines = [
+        "",
+        "Against each env's best baseline, in R: the difference of the mean scores, its 95% CI paired by "
+        "evaluation episode (the same start states for every method: Student's t over the episodes) and "
+        "over training seeds (Welch's t over the seeds' means, with its two-sided p-value; n/a with one "
+        "seed on a side). The pairing takes out how much the starts differ, not how much seeds do: only the "
+        "one over seeds says whether another set of seeds would keep the sign (differences.csv).",
+        "",
+        "| Environment | method | against | ΔR | 95% CI, paired by episode | 95% CI over seeds | p (seeds) |",
+        "|---|---|---|---:|---:|---:|---:|",
+    ]
+    for r in differences.itertuples():
+        delta = f"{r.score_diff:+.1f}" if np.isfinite(r.score_diff) else "n/a"
+        p_value = f"{r.seed_p_value:.2g}" if np.isfinite(r.seed_p_value) else "n/a"
+        lines.append(
+            f"| {r.env} | {r.method} | {r.baseline} | {delta} | "
+            f"{_interval(r.score_diff_ci_low, r.score_diff_ci_high)} | "
+            f"{_interval(r.score_diff_seed_ci_low, r.score_diff_seed_ci_high)} "
+            f"({r.n_seeds} vs {r.baseline_n_seeds}) | {p_value} |"
+        )
+    return lines
+
+
 def format_table(
     summary: pd.DataFrame,
     title: str = "Normalized evaluation scores R",
     reference: Path | None = None,
     reference_origin: dict | None = None,
+    differences: pd.DataFrame | None = None,
 ) -> str:
     """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
     the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
     unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
     J_random and J_best came from, named under the table with, where known (`reference_origin`), the
-    episodes and seed of the evaluation that wrote it."""
+    episodes and seed of the evaluation that wrote it; differences: `compute_differences`' frame, shown
+    after the scores' tables where it has rows."""
     methods = method_order(summary["method"])
     envs = env_order(summary["env"])
     cells = summary.set_index(["env", "method"])
@@ -514,6 +627,7 @@ def format_table(
             if (summary["n_seeds"] > 1).any()
             else []
         ),
+        *(_difference_rows(differences) if differences is not None and not differences.empty else []),
         *(
             [
                 "",
