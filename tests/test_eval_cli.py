@@ -199,7 +199,9 @@ def test_bad_runs_are_reported_by_name_and_skipped(evaluated):
     corrupt = broken / "corrupt-pd"
     assert any(
         f"{corrupt}: checkpoint 2 is partial or corrupt" in line
-        and f"move {corrupt / 'checkpoints' / '2'} aside to evaluate checkpoint 1 instead" in line
+        and f"move {corrupt / 'checkpoints' / '2'} aside to evaluate checkpoint 1 instead (or pass "
+        "checkpoint=1: every run's)"
+        in line
         for line in lines
     )
     assert any(
@@ -309,12 +311,35 @@ def test_a_reference_origin_is_only_an_eval_json_that_wrote_that_summary(tmp_pat
     assert reference_origin(summary) is None
 
 
+@pytest.mark.slow
+def test_checkpoint_scores_every_run_at_that_step_and_skips_the_runs_without_it(evaluated):
+    """checkpoint=1: the sweep's runs (checkpoints 1 and 2) at their first section, marked as before the end
+    of their budget; checkpoint=3: none has it, each is named with the checkpoints it has."""
+    root, _ = evaluated
+    out = root / "out_checkpoint"
+    sweep = root / "sweep"
+    first = evoctl("eval", f"runs={sweep}", f"episodes={EPISODES}", "checkpoint=1", f"out={out}", cwd=root)
+    assert first.returncode == 0, first.stderr[-3000:]
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert (episodes["checkpoint_step"] == 1).all() and (episodes["budget_sections"] == 2).all()
+    assert sorted(Path(p).name for p in episodes["run_dir"].unique()) == sorted(RUNS)
+    assert "checkpoint 1 of each run" in (out / "table.md").read_text().splitlines()[0]
+    assert (pd.read_csv(out / "summary.csv")["n_unfinished"] == 1).all()
+    assert json.loads((out / "eval.json").read_text())["args"]["checkpoint"] == 1
+    at_end = pd.read_csv(root / "out_a" / "episodes.csv")  # checkpoint 2: other policies, other returns
+    assert not np.array_equal(episodes.sort_values(["run_dir", "episode"])["return"], at_end["return"])
+    none = evoctl("eval", f"runs={sweep}", "checkpoint=3", f"out={root / 'out_none'}", cwd=root)
+    assert none.returncode != 0 and "Traceback" not in none.stderr
+    assert f"{sweep / PD_RUN}: no complete checkpoint 3 (checkpoint=): it has 1, 2" in none.stderr
+    assert "none of the 3 run(s) could be evaluated" in none.stderr
+
+
 def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):
     result = evoctl("eval", "runs=x", "episode=3", cwd=tmp_path, timeout=120)
     assert result.returncode != 0
     assert (
-        "unknown argument 'episode=3'; valid arguments: runs, episodes, out, seed, reference, overwrite"
-        in (result.stderr)
+        "unknown argument 'episode=3'; valid arguments: runs, episodes, out, seed, checkpoint, reference, "
+        "overwrite" in (result.stderr)
     )
     assert "Traceback" not in result.stderr and not (tmp_path / "eval").exists()
 
@@ -329,6 +354,11 @@ def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):
         (["runs=a", "seed=4294967296"], "seed=4294967296: must be an integer in [0, 2**32)"),  # would alias 0
         (["runs=a", "overwrite=maybe"], "overwrite='maybe': must be true or false"),
         (["runs=a", "out="], "out= needs a value"),
+        (["runs=a", "checkpoint=0"], "checkpoint=0: must be positive (a checkpoint step"),
+        (
+            ["runs=a", "checkpoint=last"],
+            "checkpoint='last': must be an integer (a checkpoint step: the sections",
+        ),
         (["runs=a", "sweep"], "unknown argument 'sweep'"),
     ],
 )
@@ -344,7 +374,9 @@ def test_arguments_are_typed_and_runs_accumulate():
     )
     assert args.runs == ("a", "b", "c") and args.episodes == 16 and args.seed == 3
     assert args.out == Path("o") and args.overwrite is True and args.reference == Path("r.csv")
-    assert parse_args(["runs=a"]).episodes == 128
+    assert parse_args(["runs=a"]).episodes == 128 and parse_args(["runs=a"]).checkpoint is None
+    assert parse_args(["runs=a", "checkpoint=2", "checkpoint=latest"]).checkpoint is None
+    assert parse_args(["runs=a", "checkpoint=3"]).checkpoint == 3
 
 
 def test_runs_are_found_in_runs_sweeps_and_globs(tmp_path):

@@ -15,9 +15,9 @@ from evoctl import scores
 from evoctl.config import check_seed
 from evoctl.rundir import CHECKPOINT_DIR, CONFIG_FILE, VERSIONS_FILE, is_run_dir
 
-VALID_ARGS = ("runs", "episodes", "out", "seed", "reference", "overwrite")
-USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eval] [seed=0] [reference=<csv>]
-                   [overwrite=false]
+VALID_ARGS = ("runs", "episodes", "out", "seed", "checkpoint", "reference", "overwrite")
+USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eval] [seed=0]
+                   [checkpoint=latest] [reference=<csv>] [overwrite=false]
 
   runs       run directories (config.yaml and checkpoints/ or versions.json) or sweep directories holding
              them; comma-separated, globs allowed (quote them), may be repeated
@@ -25,6 +25,8 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
   out        output directory: episodes.csv, summary.csv, aggregate.csv, differences.csv, table.md,
              scores.png, curves, eval.json
   seed       the evaluation seed: episode keys are split from it, the same for every run
+  checkpoint latest (each run's latest complete checkpoint) or N: each run's checkpoint N (its sections
+             trained), to score every run at the same point of training; a run without it is skipped
   reference  a CSV of fixed J_random / J_best per env (env, random_return, best_baseline_return), e.g. an
              earlier summary.csv, to compare across sweeps
   overwrite  true to replace existing outputs in out
@@ -55,6 +57,7 @@ class EvalArgs:
     episodes: int = 128
     out: Path = Path("eval")
     seed: int = 0
+    checkpoint: int | None = None  # the checkpoint step to score in every run; None: each one's latest
     reference: Path | None = None
     overwrite: bool = False
 
@@ -67,6 +70,13 @@ def _parse_int(key: str, value: str, minimum: int) -> int:
     if number < minimum:
         raise UsageError(f"{key}={number}: must be {'positive' if minimum == 1 else f'>= {minimum}'}")
     return number
+
+
+def _parse_checkpoint(value: str) -> int:
+    try:
+        return _parse_int("checkpoint", value, 1)
+    except UsageError as err:
+        raise UsageError(f"{err} (a checkpoint step: the sections it was trained for), or latest") from None
 
 
 def _parse_bool(key: str, value: str) -> bool:
@@ -94,6 +104,8 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
                 check_seed(values[key])
             except ValueError as err:
                 raise UsageError(str(err)) from None
+        elif key == "checkpoint":
+            values[key] = None if value == "latest" else _parse_checkpoint(value)
         elif key == "overwrite":
             values[key] = _parse_bool(key, value)
         elif not value:

@@ -130,24 +130,31 @@ def _fill_empty(template_leaf):
 
 
 def _earlier_checkpoint_hint(run_dir: Path, step: int) -> str:
-    """Where a damaged latest checkpoint can be gone back from (evaluation never picks an older one itself:
-    the table would mix training lengths without saying so)."""
+    """Where a damaged checkpoint can be gone back from (evaluation never picks an older one itself: the
+    table would mix training lengths without saying so)."""
     earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
     if not earlier:
         return "; it has no earlier checkpoint"
     where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
-    return f"; move {where} aside to evaluate checkpoint {earlier[-1]} instead"
+    return (
+        f"; move {where} aside to evaluate checkpoint {earlier[-1]} instead (or pass "
+        f"checkpoint={earlier[-1]}: every run's)"
+    )
 
 
-def restore_run(run_dir: Path) -> RestoredRun:
-    """The latest complete checkpoint of `run_dir`: config from its meta, state from its template.
-    Raises RunError saying what is wrong (no checkpoint, unreadable, incompatible config)."""
+def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
+    """Checkpoint `step` of `run_dir` (None: its latest complete one): config from its meta, state from its
+    template. Raises RunError saying what is wrong (no such checkpoint, unreadable, incompatible config)."""
     try:
-        step = checkpoint.latest_step(run_dir)
+        steps = checkpoint.complete_steps(run_dir)
     except Exception as err:
         raise RunError(f"cannot list its checkpoints ({brief_error(err)})") from err
-    if step is None:
+    if not steps:
         raise RunError(f"no complete checkpoint under {run_dir / checkpoint.CHECKPOINT_DIR}")
+    if step is None:
+        step = steps[-1]
+    elif step not in steps:
+        raise RunError(f"no complete checkpoint {step} (checkpoint=): it has {', '.join(map(str, steps))}")
     try:
         _, meta = checkpoint.restore(run_dir, step)
     except Exception as err:
@@ -354,7 +361,7 @@ def evaluate_runs(
         progress.update(task, status=run_dir.name)
         t0 = time.perf_counter()
         try:
-            run = restore_run(run_dir)
+            run = restore_run(run_dir, args.checkpoint)
             identity = _training_identity(run.cfg)
             same = trained.get(identity)
             if same is not None and same[1] >= run.step:
@@ -540,7 +547,8 @@ def write_outputs(
     scores.aggregate_scores(summary).to_csv(args.out / "aggregate.csv", index=False)
     differences = scores.compute_differences(episodes, summary)
     differences.to_csv(args.out / "differences.csv", index=False)
-    title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed})"
+    at = "" if args.checkpoint is None else f", checkpoint {args.checkpoint} of each run"
+    title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed}{at})"
     table = scores.format_table(summary, title, args.reference, origin, differences)
     hidden = {
         label: keys for label, keys in (variants or {}).items() if any(f"{k}=" not in label for k in keys)
@@ -616,7 +624,12 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
     checkpoint.mute_read_failures()
     with _reporting(args.out) as progress:
         log.info(
-            "%d run(s), %d episodes each, seed %d -> %s", len(run_dirs), args.episodes, args.seed, args.out
+            "%d run(s), %d episodes each, seed %d%s -> %s",
+            len(run_dirs),
+            args.episodes,
+            args.seed,
+            "" if args.checkpoint is None else f", checkpoint {args.checkpoint} of each",
+            args.out,
         )
         if args.episodes == 1:
             log.warning("episodes=1: a run's one episode has no spread, so a method of one seed gets no CI")
