@@ -49,6 +49,22 @@ def test_ci_is_the_normal_approximation_and_contains_the_mean():
     assert mean == pytest.approx(6.2)
     assert (low, high) == pytest.approx((6.2 - half, 6.2 + half))
     assert low < mean < high
+    t_half = scipy.stats.t.ppf(0.975, 4) * np.std(x, ddof=1) / np.sqrt(5)  # 2.78, not 1.96
+    assert scores.compute_ci(x, student=True)[1:] == pytest.approx((6.2 - t_half, 6.2 + t_half))
+
+
+def test_the_pooled_ci_is_students_t_over_the_episodes():
+    """summary.csv's return_ci_*: t at n - 1 degrees of freedom over the pooled episodes of all seeds, so a
+    few episodes are not given the normal's interval (a fifth too narrow at 8)."""
+    x = [1.0, 2.0, 4.0, 8.0, 16.0, 3.0, 5.0, 7.0]
+    method_returns = scores.compute_method_returns(
+        make_episodes({("ant", "pd", 0): x[:4], ("ant", "pd", 1): x[4:]})
+    )
+    half = scipy.stats.t.ppf(0.975, 7) * np.std(x, ddof=1) / np.sqrt(8)
+    row = method_returns.iloc[0]
+    assert (row["return_ci_low"], row["return_ci_high"]) == pytest.approx(
+        (np.mean(x) - half, np.mean(x) + half)
+    )
 
 
 def test_ci_of_one_value_has_no_width_and_nans_are_left_out():
@@ -99,7 +115,7 @@ def test_summary_columns_scores_and_cis(episodes):
     for row in summary.itertuples():
         mine = episodes[(episodes["env"] == row.env) & (episodes["method"] == row.method)]["return"]
         per_episode = scores.compute_normalized(mine, row.random_return, row.best_baseline_return)
-        expected = scores.compute_ci(per_episode)
+        expected = scores.compute_ci(per_episode, student=True)
         np.testing.assert_allclose(
             (row.normalized_score, row.score_ci_low, row.score_ci_high), expected, rtol=1e-12
         )
@@ -170,7 +186,8 @@ def test_a_table_whose_baselines_are_below_random_bolds_the_best_return_and_says
     lines = scores.format_table(scores.compute_summary(method_returns, references)).splitlines()
     ant = next(line for line in lines if line.startswith("| ant |")).split(" | ")
     assert ant[1].startswith("100.0 ± ") and not ant[1].startswith("**")  # pd: -4 against random's -2
-    assert ant[2] == "**-75.0 ± 49.0** |"  # mlp's -0.5 is the best return: 100 (-0.5 + 2) / (-4 + 2)
+    # mlp's -0.5 is the best return: 100 (-0.5 + 2) / (-4 + 2); ± 100 * t(1) 12.71 * 0.5 / 2
+    assert ant[2] == "**-75.0 ± 317.7** |"
     notes = [line for line in lines if line.startswith("J_best < J_random on ant:")]
     assert len(notes) == 1 and "bold marks the highest return" in notes[0]
     assert "| hopper | 0.000 | n/a | — |" in lines
@@ -186,9 +203,9 @@ def test_a_best_baseline_not_told_apart_from_random_is_noted_under_the_table():
     """J_best - J_random inside J_best's own CI: R's unit is unknown, every score's CI wider than the gap."""
     episodes = make_episodes(
         {
-            ("ant", "pd", 0): [1.0, 9.0],  # mean 5, CI half-width 1.96 * 4 = 7.84 > 5 - 0
-            ("ant", "mlp", 0): [4.0, 6.0],
-            ("hopper", "pd", 0): [9.0, 11.0],  # 10 ± 1.96: told apart from hopper's 0
+            ("ant", "pd", 0): [1.0, 9.0, 1.0, 9.0],  # mean 5, CI half-width t(3) * 4.62 / 2 = 7.35 > 5 - 0
+            ("ant", "mlp", 0): [4.0, 6.0, 4.0, 6.0],
+            ("hopper", "pd", 0): [9.0, 11.0, 9.0, 11.0],  # 10 ± 1.84: told apart from hopper's 0
         }
     )
     method_returns = scores.compute_method_returns(episodes)
@@ -197,9 +214,10 @@ def test_a_best_baseline_not_told_apart_from_random_is_noted_under_the_table():
     )
     weak = scores.uncertain_references(summary)
     assert weak["env"].tolist() == ["ant"]
-    np.testing.assert_allclose(weak[["gap", "half_width"]].iloc[0], [5.0, scores.Z_95 * 4.0])
+    half = scipy.stats.t.ppf(0.975, 3) * np.std([1.0, 9.0, 1.0, 9.0], ddof=1) / 2
+    np.testing.assert_allclose(weak[["gap", "half_width"]].iloc[0], [5.0, half])
     table = scores.format_table(summary)
-    assert "J_best − J_random is inside J_best's own 95% CI on ant (5 against ± 7.84): the best" in table
+    assert "J_best − J_random is inside J_best's own 95% CI on ant (5 against ± 7.35): the best" in table
     assert "hopper (" not in table
     # J_best from a reference whose pd is not this evaluation's pd: this pd's spread says nothing of it
     fixed = pd.DataFrame({"env": ["ant"], "random_return": [0.0], "best_baseline_return": [5.5]})
@@ -216,7 +234,7 @@ def test_a_best_baseline_not_told_apart_from_random_is_noted_under_the_table():
     )
     seed_returns = scores.compute_method_returns(seeds)
     spread = scores.compute_summary(seed_returns, scores.compute_references(seed_returns, {"ant": 0.0}))
-    pooled = scores.Z_95 * np.std([2.0] * 4 + [6.0] * 4 + [10.0] * 4, ddof=1) / np.sqrt(12)
+    pooled = scipy.stats.t.ppf(0.975, 11) * np.std([2.0] * 4 + [6.0] * 4 + [10.0] * 4, ddof=1) / np.sqrt(12)
     assert pooled < 6.0  # the pooled CI alone tells J_best = 6 apart from J_random = 0
     weak = scores.uncertain_references(spread)
     t_half = scipy.stats.t.ppf(0.975, 2) * 4.0 / np.sqrt(3)  # the seeds' means 2, 6, 10: std 4

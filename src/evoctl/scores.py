@@ -2,9 +2,11 @@
 
 `R = 100 * (J - J_random) / (J_best - J_random)`: 0 is a uniformly random torque at every simulator step,
 100 the best non-EvoControl method evaluated on that environment. Reported: the mean over all rollouts of all
-seeds with a 95% confidence interval by the normal approximation, `mean ± 1.96 * std / sqrt(n)` over the
-pooled per-episode values [ours]. R is affine in J, so the score's mean and CI are the return's mapped through
-it: the best baseline then scores exactly 100 and the random reference exactly 0, with no rounding in between.
+seeds with a 95% confidence interval, `mean ± t * std / sqrt(n)` over the n pooled per-episode values with
+Student's t at n - 1 degrees of freedom (1.966 at the paper's n = 384, where the normal's 1.960 is as good;
+2.36 at 8 episodes of one seed, where the normal would understate the interval by a fifth) [ours]. R is
+affine in J, so the score's mean and CI are the return's mapped through it: the best baseline then scores
+exactly 100 and the random reference exactly 0, with no rounding in between.
 
 No JAX here: `evaluate.py` produces the episodes, this module only does the arithmetic and the table.
 """
@@ -97,8 +99,9 @@ def method_order(methods) -> list[str]:
 
 def compute_ci(values, student: bool = False) -> tuple[float, float, float]:
     """(mean, low, high) of the 95% CI of the mean of `values` [n]; NaNs are ignored. The normal
-    approximation (the scores: hundreds of pooled episodes), or with `student` Student's t with n - 1 degrees
-    of freedom (the curves: a few runs, where 1.96 would understate the spread: t is 12.7 for two).
+    approximation, or with `student` Student's t with n - 1 degrees of freedom (what evoctl's CIs use: the
+    pooled episodes, where n may be a few, the seeds and the curves' runs, where 1.96 would understate the
+    spread: t is 12.7 for two).
 
     With fewer than two values the spread is unknown and low = high = NaN.
     """
@@ -136,7 +139,7 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     violations per episode (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
-        mean, low, high = compute_ci(group["return"])
+        mean, low, high = compute_ci(group["return"], student=True)
         finite = group[np.isfinite(group["return"].to_numpy(np.float64))]
         seed_means = finite.groupby("seed")["return"].mean()
         _, seed_low, seed_high = compute_ci(seed_means, student=True)
@@ -240,7 +243,7 @@ def compute_summary(method_returns: pd.DataFrame, references: pd.DataFrame) -> p
     """summary.csv: `compute_method_returns` joined with `compute_references`, plus the scores.
 
     The score's mean and CI are the return's mapped through R (affine), which equals the mean and the
-    normal-approximation CI of the pooled per-episode scores; a negative J_best - J_random swaps the ends.
+    CI of the pooled per-episode scores; a negative J_best - J_random swaps the ends.
     """
     table = method_returns.merge(references, on="env", how="left")
     j_random, j_best = table["random_return"], table["best_baseline_return"]
@@ -607,7 +610,7 @@ def format_table(
         "",
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
-        "seeds ± the 95% CI half-width (normal approximation)."
+        "seeds ± the 95% CI half-width (Student's t over the pooled episodes)."
         + (
             " Under the envs: each method's mean and interquartile mean (IQM, of the middle half) of its "
             "scores over the envs (aggregate.csv), n/a where it has no score on some env."
