@@ -376,17 +376,15 @@ def test_rows_and_columns_read_in_order_with_numbers_compared_as_numbers():
     runs = {
         (env, method, 0): [float(i), float(i) + 1.0] for i, env in enumerate(envs) for method in ("pd", "mlp")
     }
-    method_returns = scores.compute_method_returns(make_episodes(runs))
+    episodes = make_episodes(runs)
+    method_returns = scores.compute_method_returns(episodes)
     summary = scores.compute_summary(
         method_returns, scores.compute_references(method_returns, dict.fromkeys(envs, -10.0))
     )
     assert summary["env"].tolist() == [e for e in scores.env_order(envs) for _ in range(2)]
     assert summary["method"].tolist() == ["pd", "mlp"] * len(envs)
-    rows = [
-        line.split(" | ")[0][2:]
-        for line in scores.format_table(summary).splitlines()
-        if line.startswith("| ")
-    ]
+    table = scores.format_table(summary, aggregate=scores.aggregate_scores(summary, episodes))
+    rows = [line.split(" | ")[0][2:] for line in table.splitlines() if line.startswith("| ")]
     order = scores.env_order(envs)
     aggregates = ["*mean over envs*", "*IQM over envs*"]
     assert rows == ["Environment", *order, *aggregates, "Environment", *order]  # scores, then references
@@ -507,11 +505,12 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
         runs[(env, "mlp", 0)] = [mlp / 10, mlp / 10]
         if env != "walker2d":
             runs[(env, "torque", 0)] = [5.0, 5.0]
-    method_returns = scores.compute_method_returns(make_episodes(runs))
+    episodes = make_episodes(runs)
+    method_returns = scores.compute_method_returns(episodes)
     summary = scores.compute_summary(
         method_returns, scores.compute_references(method_returns, dict.fromkeys(envs, 0.0))
     )
-    aggregate = scores.aggregate_scores(summary).set_index("method")
+    aggregate = scores.aggregate_scores(summary, episodes).set_index("method")
     assert tuple(aggregate.reset_index().columns) == scores.AGGREGATE_COLUMNS
     assert aggregate.loc["mlp", "mean_score"] == pytest.approx(266.0)
     assert aggregate.loc["mlp", "median_score"] == pytest.approx(120.0)
@@ -519,18 +518,60 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     assert aggregate.loc["pd", "iqm_score"] == pytest.approx(100.0)
     assert (aggregate.loc["torque", ["n_envs_scored", "n_envs"]] == [4, 5]).all()
     assert np.isnan(aggregate.loc["torque", ["mean_score", "median_score", "iqm_score"]].astype(float)).all()
-    lines = scores.format_table(summary).splitlines()
+    assert aggregate["mean_score_ci_low"].isna().all()  # one seed per env: no bootstrap over seeds
+    lines = scores.format_table(summary, aggregate=aggregate.reset_index()).splitlines()
     assert "| *mean over envs* | 100.0 | n/a (4 of 5) | 266.0 |" in lines
     assert "| *IQM over envs* | 100.0 | n/a (4 of 5) | 126.7 |" in lines
+    assert "over envs*" not in scores.format_table(summary)  # (no aggregate given)
     one_env = summary[summary["env"] == "ant"]
-    assert "over envs*" not in scores.format_table(one_env)
+    assert "over envs*" not in scores.format_table(one_env, aggregate=aggregate.reset_index())
     # random torques beat every baseline on walker2d (R reversed there): no method's aggregate counts it
     flipped = scores.compute_summary(
         method_returns,
         scores.compute_references(method_returns, {**dict.fromkeys(envs, 0.0), "walker2d": 50.0}),
     )
-    aggregate = scores.aggregate_scores(flipped).set_index("method")
+    aggregate = scores.aggregate_scores(flipped, episodes).set_index("method")
     assert (aggregate["n_envs_scored"] == 4).all() and aggregate["mean_score"].isna().all()
+
+
+def test_the_iqm_is_over_runs_and_the_aggregates_cis_resample_seeds_within_each_env():
+    """rliable's IQM: the trimmed mean of every (env, seed) run's score, not of the envs' means; the CIs: the
+    seeds resampled within each env, from a fixed seed (the same numbers each call)."""
+    runs = {}
+    envs = ("ant", "hopper")
+    mlp = {"ant": [100.0, 140.0, 300.0, 120.0], "hopper": [60.0, 80.0, 90.0, 2000.0]}  # one outlying seed
+    for env in envs:
+        for seed in range(4):
+            runs[(env, "pd", seed)] = [10.0, 10.0]
+            runs[(env, "mlp", seed)] = [mlp[env][seed] / 10] * 2
+    episodes = make_episodes(runs)
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, dict.fromkeys(envs, 0.0))
+    )
+    aggregate = scores.aggregate_scores(summary, episodes).set_index("method")
+    row = aggregate.loc["mlp"]
+    every = np.array(mlp["ant"] + mlp["hopper"])
+    assert row["n_runs"] == 8 and row["iqm_score"] == pytest.approx(scipy.stats.trim_mean(every, 0.25))
+    assert row["iqm_score"] == pytest.approx(np.mean([100.0, 120.0, 140.0, 90.0]))  # 2 cut from each end
+    assert row["mean_score"] == pytest.approx((165.0 + 557.5) / 2)  # the envs' scores
+    assert row["median_score"] == pytest.approx((165.0 + 557.5) / 2)
+    for name in ("mean", "median", "iqm"):
+        assert row[f"{name}_score_ci_low"] < row[f"{name}_score"] < row[f"{name}_score_ci_high"], name
+    assert (
+        row["iqm_score_ci_high"] - row["iqm_score_ci_low"]
+        < row["mean_score_ci_high"] - row["mean_score_ci_low"]
+    )
+    # the extremes the resampling can reach: every seed its env's lowest, or its highest
+    assert (
+        row["mean_score_ci_low"] >= (100.0 + 60.0) / 2 and row["mean_score_ci_high"] <= (300.0 + 2000.0) / 2
+    )
+    assert aggregate.loc["pd", ["mean_score_ci_low", "iqm_score_ci_high"]].tolist() == [100.0, 100.0]
+    again = scores.aggregate_scores(summary, episodes)
+    pd.testing.assert_frame_equal(again, aggregate.reset_index())
+    table = scores.format_table(summary, aggregate=again).splitlines()
+    line = next(row for row in table if "IQM over" in row)
+    assert line.startswith("| *IQM over envs* | 100.0 [100.0, 100.0] | 112.5 [")
 
 
 def test_differences_pair_by_episode_and_compare_seeds_by_welch(episodes):

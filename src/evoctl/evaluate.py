@@ -544,12 +544,13 @@ def write_outputs(
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
-    scores.aggregate_scores(summary).to_csv(args.out / "aggregate.csv", index=False)
+    aggregate = scores.aggregate_scores(summary, episodes)
+    aggregate.to_csv(args.out / "aggregate.csv", index=False)
     differences = scores.compute_differences(episodes, summary)
     differences.to_csv(args.out / "differences.csv", index=False)
     at = "" if args.checkpoint is None else f", checkpoint {args.checkpoint} of each run"
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed}{at})"
-    table = scores.format_table(summary, title, args.reference, origin, differences)
+    table = scores.format_table(summary, title, args.reference, origin, differences, aggregate)
     hidden = {
         label: keys for label, keys in (variants or {}).items() if any(f"{k}=" not in label for k in keys)
     }

@@ -463,36 +463,77 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
     return pd.DataFrame(rows, columns=list(DIFFERENCE_COLUMNS))
 
 
-AGGREGATE_COLUMNS = ("method", "n_envs_scored", "n_envs", "mean_score", "median_score", "iqm_score")
+AGGREGATE_COLUMNS = (
+    "method",
+    "n_envs_scored",
+    "n_envs",
+    "n_runs",  # its (env, training seed) runs with a finite episode on the envs: the IQM's population
+    "mean_score",  # the mean over the envs of summary.csv's scores
+    "mean_score_ci_low",  # 95% stratified bootstrap CIs over the training seeds (AGGREGATE_BOOTSTRAP)
+    "mean_score_ci_high",
+    "median_score",  # the median over the envs of summary.csv's scores
+    "median_score_ci_low",
+    "median_score_ci_high",
+    "iqm_score",  # the interquartile mean over all runs of all envs (each run's mean score)
+    "iqm_score_ci_low",
+    "iqm_score_ci_high",
+)
+AGGREGATE_BOOTSTRAP = (
+    2000  # resamples of the aggregates' CIs, drawn from a fixed seed: the same CSV each call
+)
 
 
-def aggregate_scores(summary: pd.DataFrame) -> pd.DataFrame:
+def _run_scores(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """Per (env, method, seed): the seed's mean return over its finite episodes, as R (`score`)."""
+    finite = episodes[np.isfinite(episodes["return"].to_numpy(np.float64))]
+    runs = finite.groupby(["env", "method", "seed"], as_index=False)["return"].mean()
+    refs = summary.drop_duplicates("env")[["env", "random_return", "best_baseline_return"]]
+    runs = runs.merge(refs, on="env", how="left")
+    runs["score"] = compute_normalized(runs["return"], runs["random_return"], runs["best_baseline_return"])
+    return runs
+
+
+def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
     """aggregate.csv (AGGREGATE_COLUMNS): per method, in table order, its normalized scores R over the envs
-    of the evaluation: on how many of them it has a finite score, and their mean, median and interquartile
-    mean (the mean of the middle half, rliable's IQM: robust to one env's outlying score; with fewer than
-    four envs it cuts none). NaN unless the method is scored on every env, since an aggregate over other envs
-    would not compare; an env where J_best < J_random (R reversed: a higher score is a lower return) counts
-    as not scored."""
+    of the evaluation, as rliable (Agarwal et al., 2021) aggregates them: the mean and the median over the
+    envs of each env's score, and the interquartile mean over all its runs of all envs (the mean of the
+    middle half of the runs' scores, a run being one training seed on one env: robust to an outlying env
+    or seed). Each with a 95% percentile CI by the stratified bootstrap: the training seeds resampled with
+    replacement within each env, AGGREGATE_BOOTSTRAP times (NaN unless every env has two seeds or more).
+    NaN unless the method is scored on every env, since an aggregate over other envs would not compare;
+    an env where J_best < J_random (R reversed: a higher score is a lower return) counts as not scored."""
     import scipy.stats  # (see `compute_ci`)
 
     envs = env_order(summary["env"])
     reversed_envs = set(reversed_references(summary.drop_duplicates("env"))["env"])
+    runs = _run_scores(episodes, summary)
+    rng = np.random.default_rng(0)
     rows = []
     for method in method_order(summary["method"]):
         score = summary[summary["method"] == method].set_index("env")["normalized_score"].astype(float)
         x = score.reindex(envs).to_numpy(copy=True)
         x[[env in reversed_envs for env in envs]] = math.nan
-        complete = bool(np.isfinite(x).all())
-        rows.append(
-            {
-                "method": method,
-                "n_envs_scored": int(np.isfinite(x).sum()),
-                "n_envs": len(envs),
-                "mean_score": float(x.mean()) if complete else math.nan,
-                "median_score": float(np.median(x)) if complete else math.nan,
-                "iqm_score": float(scipy.stats.trim_mean(x, 0.25)) if complete else math.nan,
-            }
-        )
+        mine = runs[(runs["method"] == method) & runs["env"].isin(envs)]
+        per_env = [mine.loc[mine["env"] == env, "score"].to_numpy(np.float64) for env in envs]
+        row = {"method": method, "n_envs_scored": int(np.isfinite(x).sum()), "n_envs": len(envs)}
+        row["n_runs"] = int(sum(np.isfinite(r).sum() for r in per_env))
+        for name in ("mean", "median", "iqm"):
+            row[f"{name}_score"] = row[f"{name}_score_ci_low"] = row[f"{name}_score_ci_high"] = math.nan
+        if np.isfinite(x).all():
+            row["mean_score"], row["median_score"] = float(x.mean()), float(np.median(x))
+            row["iqm_score"] = float(scipy.stats.trim_mean(np.concatenate(per_env), 0.25))
+            if all(len(r) > 1 and np.isfinite(r).all() for r in per_env):
+                # (B, n_e) resampled seed scores per env: the env's mean, and all of them for the IQM
+                drawn = [r[rng.integers(0, len(r), (AGGREGATE_BOOTSTRAP, len(r)))] for r in per_env]
+                env_means = np.stack([d.mean(axis=1) for d in drawn], axis=1)
+                for name, values in (
+                    ("mean", env_means.mean(axis=1)),
+                    ("median", np.median(env_means, axis=1)),
+                    ("iqm", scipy.stats.trim_mean(np.concatenate(drawn, axis=1), 0.25, axis=1)),
+                ):
+                    low, high = np.percentile(values, [2.5, 97.5])
+                    row[f"{name}_score_ci_low"], row[f"{name}_score_ci_high"] = float(low), float(high)
+        rows.append(row)
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
 
 
@@ -500,14 +541,16 @@ def _aggregate_rows(aggregate: pd.DataFrame, methods: list[str]) -> list[str]:
     """table.md's rows of `aggregate_scores`, under the envs' (with two envs or more)."""
     by_method = aggregate.set_index("method")
     lines = []
-    for label, column in (("mean", "mean_score"), ("IQM", "iqm_score")):
+    for label, name in (("mean", "mean"), ("IQM", "iqm")):
         cells = []
         for method in methods:
             r = by_method.loc[method]
-            if np.isfinite(r[column]):
-                cells.append(f"{r[column]:.1f}")
-            else:
+            if not np.isfinite(r[f"{name}_score"]):
                 cells.append(f"n/a ({int(r['n_envs_scored'])} of {int(r['n_envs'])})")
+                continue
+            low, high = r[f"{name}_score_ci_low"], r[f"{name}_score_ci_high"]
+            ci = f" [{low:.1f}, {high:.1f}]" if np.isfinite(low) and np.isfinite(high) else ""
+            cells.append(f"{r[f'{name}_score']:.1f}{ci}")
         lines.append(f"| *{label} over envs* | " + " | ".join(cells) + " |")
     return lines
 
@@ -588,19 +631,21 @@ def format_table(
     reference: Path | None = None,
     reference_origin: dict | None = None,
     differences: pd.DataFrame | None = None,
+    aggregate: pd.DataFrame | None = None,
 ) -> str:
     """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
     the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
     unless J_best <= J_random reverses R: a note under the table says so). reference: the `reference=` CSV
     J_random and J_best came from, named under the table with, where known (`reference_origin`), the
     episodes and seed of the evaluation that wrote it; differences: `compute_differences`' frame, shown
-    after the scores' tables where it has rows."""
+    after the scores' tables where it has rows; aggregate: `aggregate_scores`' frame, its mean and IQM
+    rows under the envs' (with two envs or more)."""
     methods = method_order(summary["method"])
     envs = env_order(summary["env"])
     cells = summary.set_index(["env", "method"])
     lines = [f"# {title}", "", *_score_table(cells, envs, methods, seeds=False)]
-    if len(envs) > 1:
-        lines += _aggregate_rows(aggregate_scores(summary), methods)
+    if len(envs) > 1 and aggregate is not None:
+        lines += _aggregate_rows(aggregate, methods)
     refs = summary.drop_duplicates("env").set_index("env").loc[envs]
     flipped = reversed_references(refs.reset_index())
     level = flipped["best_baseline_return"] == flipped["random_return"]
@@ -612,9 +657,11 @@ def format_table(
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
         "seeds ± the 95% CI half-width (Student's t over the pooled episodes)."
         + (
-            " Under the envs: each method's mean and interquartile mean (IQM, of the middle half) of its "
-            "scores over the envs (aggregate.csv), n/a where it has no score on some env."
-            if len(envs) > 1
+            " Under the envs: each method's mean of its scores over the envs and interquartile mean (IQM: "
+            "the mean of the middle half of its runs' scores, a run being one seed on one env), with 95% "
+            "stratified bootstrap CIs over the seeds where every env has two or more (aggregate.csv); n/a "
+            "where it has no score on some env."
+            if len(envs) > 1 and aggregate is not None
             else ""
         ),
         *(
