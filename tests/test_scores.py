@@ -386,7 +386,7 @@ def test_rows_and_columns_read_in_order_with_numbers_compared_as_numbers():
     table = scores.format_table(summary, aggregate=scores.aggregate_scores(summary, episodes))
     rows = [line.split(" | ")[0][2:] for line in table.splitlines() if line.startswith("| ")]
     order = scores.env_order(envs)
-    aggregates = ["*mean over envs*", "*IQM over envs*"]
+    aggregates = ["*mean over envs*", "*IQM over runs*"]
     assert rows == ["Environment", *order, *aggregates, "Environment", *order]  # scores, then references
 
 
@@ -521,10 +521,10 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     assert aggregate["mean_score_ci_low"].isna().all()  # one seed per env: no bootstrap over seeds
     lines = scores.format_table(summary, aggregate=aggregate.reset_index()).splitlines()
     assert "| *mean over envs* | 100.0 | n/a (4 of 5) | 266.0 |" in lines
-    assert "| *IQM over envs* | 100.0 | n/a (4 of 5) | 126.7 |" in lines
-    assert "over envs*" not in scores.format_table(summary)  # (no aggregate given)
+    assert "| *IQM over runs* | 100.0 | n/a (4 of 5) | 126.7 |" in lines
+    assert "*mean over envs*" not in scores.format_table(summary)  # (no aggregate given)
     one_env = summary[summary["env"] == "ant"]
-    assert "over envs*" not in scores.format_table(one_env, aggregate=aggregate.reset_index())
+    assert "*mean over envs*" not in scores.format_table(one_env, aggregate=aggregate.reset_index())
     # random torques beat every baseline on walker2d (R reversed there): no method's aggregate counts it
     flipped = scores.compute_summary(
         method_returns,
@@ -569,65 +569,100 @@ def test_the_iqm_is_over_runs_and_the_aggregates_cis_resample_seeds_within_each_
     assert aggregate.loc["pd", ["mean_score_ci_low", "iqm_score_ci_high"]].tolist() == [100.0, 100.0]
     again = scores.aggregate_scores(summary, episodes)
     pd.testing.assert_frame_equal(again, aggregate.reset_index())
+    # a method more in the evaluation leaves mlp's draws, and so its CIs, as they were
+    more = pd.concat(
+        [episodes, make_episodes({(e, "torque", s): [5.0, 6.0 + s] for e in envs for s in range(3)})]
+    )
+    returns = scores.compute_method_returns(more)
+    wider = scores.compute_summary(returns, scores.compute_references(returns, dict.fromkeys(envs, 0.0)))
+    pd.testing.assert_series_equal(
+        scores.aggregate_scores(wider, more).set_index("method").loc["mlp"], row, check_names=False
+    )
     table = scores.format_table(summary, aggregate=again).splitlines()
     line = next(row for row in table if "IQM over" in row)
-    assert line.startswith("| *IQM over envs* | 100.0 [100.0, 100.0] | 112.5 [")
+    assert line.startswith("| *IQM over runs* | 100.0 [100.0, 100.0] | 112.5 [")
 
 
 def test_differences_pair_by_episode_and_compare_seeds_by_welch(episodes):
     """differences.csv: each method against its env's best baseline (torque: the highest baseline mean),
-    the paired CI from the per-episode differences of the seed-averaged returns, the one over seeds Welch's,
-    both mapped into R by 100 / (J_best - J_random)."""
+    the paired CI from the per-episode differences of the seed-averaged returns over the episodes both have,
+    the one over seeds Welch's around the difference of the seeds' means, both mapped into R by
+    100 / (J_best - J_random)."""
     episodes = episodes.copy()
-    episodes.loc[
-        (episodes["method"] == "mlp") & (episodes["episode"] == 3) & (episodes["seed"] == 1), "return"
-    ] = np.nan
+    nan_at = ((episodes["method"] == "mlp") & (episodes["episode"] == 3) & (episodes["seed"] == 1)) | (
+        (episodes["env"] == "ant") & (episodes["method"] == "torque") & (episodes["episode"] == 5)  # unpaired
+    )
+    episodes.loc[nan_at, "return"] = np.nan
     method_returns = scores.compute_method_returns(episodes)
     random = {"ant": -5.0, "hopper": 40.0}
     summary = scores.compute_summary(method_returns, scores.compute_references(method_returns, random))
     differences = scores.compute_differences(episodes, summary)
     assert tuple(differences.columns) == scores.DIFFERENCE_COLUMNS
     assert set(differences["baseline"]) == {"torque"}
-    assert list(differences["method"][differences["env"] == "ant"]) == [
-        "pd",
-        "mlp",
-        "mlp[none]",
-    ]  # table order
+    in_ant = list(differences["method"][differences["env"] == "ant"])
+    assert in_ant == ["pd", "mlp", "mlp[none]"]  # table order
     row = differences.set_index(["env", "method"]).loc[("ant", "mlp")]
-    finite = episodes[np.isfinite(episodes["return"])]
-    ant = finite[finite["env"] == "ant"]
-    per_episode = ant.groupby(["method", "episode"])["return"].mean()
-    d = (per_episode["mlp"] - per_episode["torque"]).to_numpy()
-    half = scipy.stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
-    assert row["n_episodes_paired"] == 16 and row["return_diff"] == pytest.approx(d.mean())
+    ant = episodes[episodes["env"] == "ant"]
+    grid = {
+        m: ant[ant["method"] == m].pivot(index="seed", columns="episode", values="return")
+        for m in ("mlp", "torque")
+    }
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # torque's all-NaN episode 5
+        d = np.nanmean(grid["mlp"].to_numpy(), axis=0) - np.nanmean(grid["torque"].to_numpy(), axis=0)
+    d = d[np.isfinite(d)]
+    half = scipy.stats.t.ppf(0.975, 14) * d.std(ddof=1) / np.sqrt(15)
+    assert row["n_episodes_paired"] == 15 == len(d) and row["return_diff"] == pytest.approx(d.mean())
     assert (row["return_diff_ci_low"], row["return_diff_ci_high"]) == pytest.approx(
         (d.mean() - half, d.mean() + half)
     )
-    a = ant[ant["method"] == "mlp"].groupby("seed")["return"].mean().to_numpy()
-    b = ant[ant["method"] == "torque"].groupby("seed")["return"].mean().to_numpy()
+    a, b = (np.nanmean(grid[m].to_numpy(), axis=1) for m in ("mlp", "torque"))  # the seeds' means
     va, vb = a.var(ddof=1) / 3, b.var(ddof=1) / 3
     df = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 2)  # Welch-Satterthwaite
     welch = scipy.stats.t.ppf(0.975, df) * np.sqrt(va + vb)
     diff = a.mean() - b.mean()
+    assert row["return_seed_diff"] == pytest.approx(diff) and diff != pytest.approx(d.mean())
     assert (row["return_diff_seed_ci_low"], row["return_diff_seed_ci_high"]) == pytest.approx(
         (diff - welch, diff + welch)
     )
     assert row["seed_p_value"] == pytest.approx(2 * scipy.stats.t.sf(abs(diff) / np.sqrt(va + vb), df))
     scale = 100.0 / (summary.loc[0, "best_baseline_return"] - random["ant"])
     assert row["score_diff"] == pytest.approx(d.mean() * scale)
+    assert row["score_seed_diff"] == pytest.approx(diff * scale)
     assert row["score_diff_seed_ci_high"] == pytest.approx((diff + welch) * scale)
     # the mean of the per-episode differences is the difference of the pooled means when every seed has
-    # every episode (pd against torque); the score difference is then the difference of summary's scores
+    # every episode (pd against torque on hopper); the score difference is then that of summary's scores
     pd_row = differences.set_index(["env", "method"]).loc[("hopper", "pd")]
     scored = summary.set_index(["env", "method"])["normalized_score"]
     assert pd_row["score_diff"] == pytest.approx(scored[("hopper", "pd")] - scored[("hopper", "torque")])
-    # J_best < J_random reverses R: the score CI's ends swap
+    # J_best < J_random reverses R: the scale is negative, the score CI's ends swap, the table says so
     flipped = scores.compute_summary(
         method_returns, scores.compute_references(method_returns, {**random, "ant": 100})
     )
-    row = scores.compute_differences(episodes, flipped).set_index(["env", "method"]).loc[("ant", "mlp")]
-    assert row["score_diff"] > 0 > row["return_diff"] or row["score_diff"] < 0 < row["return_diff"]
-    assert row["score_diff_ci_low"] <= row["score_diff"] <= row["score_diff_ci_high"]
+    reversed_ = scores.compute_differences(episodes, flipped)
+    row = reversed_.set_index(["env", "method"]).loc[("ant", "mlp")]
+    negative = 100.0 / (flipped.loc[0, "best_baseline_return"] - 100.0)
+    assert negative < 0 and row["score_diff"] == pytest.approx(row["return_diff"] * negative)
+    assert (row["score_diff_ci_low"], row["score_diff_ci_high"]) == pytest.approx(
+        (row["return_diff_ci_high"] * negative, row["return_diff_ci_low"] * negative)
+    )
+    note = "R is reversed on ant (J_best < J_random): there a ΔR below 0 is a higher return (ΔJ above 0)."
+    assert note in scores.format_table(flipped, differences=reversed_)
+    # no spread on either side: Welch's t is undefined (not a zero-width CI with p = 0); a method without a
+    # finite episode on the env: a row of NaN
+    flat = make_episodes(
+        {("ant", "pd", s): [1.0, 2.0] for s in range(3)} | {("ant", "mlp", s): [3.0, 4.0] for s in range(3)}
+    )
+    flat.loc[flat["method"] == "mlp", "return"] += flat["seed"] * 0  # every seed's mean the same
+    flat = pd.concat([flat, make_episodes({("ant", "torque", 0): [np.nan, np.nan]})], ignore_index=True)
+    returns = scores.compute_method_returns(flat)
+    table = scores.compute_differences(
+        flat, scores.compute_summary(returns, scores.compute_references(returns, {"ant": 0.0}))
+    )
+    rows = table.set_index("method")
+    assert np.isnan(rows.loc["mlp", ["return_diff_seed_ci_low", "seed_p_value"]].astype(float)).all()
+    assert rows.loc["mlp", "return_diff"] == pytest.approx(2.0) and rows.loc["mlp", "return_seed_diff"] == 2.0
+    assert rows.loc["torque", "n_seeds"] == 0 and np.isnan(rows.loc["torque", "return_diff"])
     # one seed on a side: no CI over seeds, no p-value; the table shows both tables of differences
     one_seed = episodes[episodes["seed"] == 0]
     returns = scores.compute_method_returns(one_seed)

@@ -34,7 +34,7 @@ USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eva
 OUTPUT_FILES = (
     "episodes.csv",
     "summary.csv",
-    "aggregate.csv",  # each method's mean, median and IQM of its scores over the envs
+    "aggregate.csv",  # each method's mean and median over the envs and IQM over the runs, bootstrap CIs
     "differences.csv",  # each method against its env's best baseline: CIs paired by episode and over seeds
     "table.md",
     "scores.png",
@@ -105,7 +105,7 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
             except ValueError as err:
                 raise UsageError(str(err)) from None
         elif key == "checkpoint":
-            values[key] = None if value == "latest" else _parse_checkpoint(value)
+            values[key] = None if value.lower() == "latest" else _parse_checkpoint(value)
         elif key == "overwrite":
             values[key] = _parse_bool(key, value)
         elif not value:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import re
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -392,33 +393,48 @@ DIFFERENCE_COLUMNS = (
     "return_diff",  # the mean over those episodes of (the method's return - the baseline's), each averaged
     "return_diff_ci_low",  # over its seeds; its 95% CI paired by episode (Student's t over the episodes)
     "return_diff_ci_high",
-    "return_diff_seed_ci_low",  # Welch's 95% CI of the difference of the seeds' mean returns
+    "return_seed_diff",  # the difference of the two methods' means of their seeds' mean returns
+    "return_diff_seed_ci_low",  # its 95% CI by Welch's t over the seeds
     "return_diff_seed_ci_high",
     "seed_p_value",  # Welch's two-sided test over seeds: the method's and the baseline's seed means
     "score_diff",  # the same differences in R's units: 100 / (J_best - J_random) times the return's
     "score_diff_ci_low",
     "score_diff_ci_high",
+    "score_seed_diff",
     "score_diff_seed_ci_low",
     "score_diff_seed_ci_high",
 )
 
 
+def _welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """(low, high, p) of Welch's 95% CI of mean(a) - mean(b) and its two-sided test; NaN with fewer than two
+    values on a side, or none of spread on both (the t statistic is then undefined)."""
+    import scipy.stats  # (see `compute_ci`)
+
+    if len(a) < 2 or len(b) < 2 or (np.ptp(a) == 0 and np.ptp(b) == 0):
+        return math.nan, math.nan, math.nan
+    test = scipy.stats.ttest_ind(a, b, equal_var=False)
+    ci = test.confidence_interval(0.95)
+    return float(ci.low), float(ci.high), float(test.pvalue)
+
+
 def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
     """differences.csv (DIFFERENCE_COLUMNS): per env, every other method against the env's best baseline of
     this call (a reference CSV's J_best may be of runs not evaluated here; this compares episodes), in
-    summary order [ours].
+    summary order; an env without a baseline in the call has none [ours].
 
     Two 95% CIs, as summary.csv has two: paired by evaluation episode (every method meets the same start
     states, so the pairing takes out how much harder one start is than another, but it counts episodes,
     not seeds, as the samples), and over training seeds by Welch's t (the seeds of two methods are
     independent runs: not paired, variances not assumed equal), with its two-sided p-value; NaN where a
-    side has fewer than two seeds. A difference of R is the difference of returns times 100 / (J_best -
-    J_random), its ends swapped where that is negative."""
-    import scipy.stats  # (see `compute_ci`)
-
+    side has fewer than two seeds. Each CI is centred on its own difference (`return_diff`,
+    `return_seed_diff`: the same unless some episodes are not finite). A difference of R is the difference
+    of returns times 100 / (J_best - J_random), its ends swapped where that is negative (R reversed: a
+    higher return is a lower score). A method without a finite episode on the env gets a row of NaN."""
     finite = episodes[np.isfinite(episodes["return"].to_numpy(np.float64))]
-    by_episode = finite.groupby(["env", "method", "episode"])["return"].mean()
-    by_seed = finite.groupby(["env", "method", "seed"])["return"].mean()
+    by_episode = {key: g.groupby("episode")["return"].mean() for key, g in finite.groupby(["env", "method"])}
+    by_seed = {key: g.groupby("seed")["return"].mean() for key, g in finite.groupby(["env", "method"])}
+    empty = pd.Series(dtype=np.float64)
     rows = []
     for env, group in summary.groupby("env", sort=False):
         baselines = group[~group["method"].map(is_evocontrol) & np.isfinite(group["mean_return"])]
@@ -428,19 +444,16 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
         ref = group.iloc[0]
         span = ref["best_baseline_return"] - ref["random_return"]
         scale = 100.0 / span if np.isfinite(span) and span != 0 else math.nan
-        base_episodes, base_seeds = by_episode[env][baseline], by_seed[env][baseline]
+        base_episodes, base_seeds = by_episode[(env, baseline)], by_seed[(env, baseline)]
         for method in group["method"]:
-            if method == baseline or method not in by_episode[env].index.get_level_values(0):
+            if method == baseline:
                 continue
-            paired = pd.concat([by_episode[env][method], base_episodes], axis=1, join="inner")
+            paired = pd.concat([by_episode.get((env, method), empty), base_episodes], axis=1, join="inner")
             d = (paired.iloc[:, 0] - paired.iloc[:, 1]).to_numpy()
             diff, low, high = compute_ci(d, student=True)
-            seeds = by_seed[env][method]
-            seed_low = seed_high = p_value = math.nan
-            if len(seeds) > 1 and len(base_seeds) > 1:
-                test = scipy.stats.ttest_ind(seeds, base_seeds, equal_var=False)
-                ci = test.confidence_interval(0.95)
-                seed_low, seed_high, p_value = float(ci.low), float(ci.high), float(test.pvalue)
+            seeds = by_seed.get((env, method), empty)
+            seed_diff = float(seeds.mean() - base_seeds.mean()) if len(seeds) else math.nan
+            seed_low, seed_high, p_value = _welch(seeds.to_numpy(), base_seeds.to_numpy())
             row = {
                 "env": env,
                 "method": method,
@@ -451,13 +464,17 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
                 "return_diff": diff,
                 "return_diff_ci_low": low,
                 "return_diff_ci_high": high,
+                "return_seed_diff": seed_diff,
                 "return_diff_seed_ci_low": seed_low,
                 "return_diff_seed_ci_high": seed_high,
                 "seed_p_value": p_value,
                 "score_diff": diff * scale,
+                "score_seed_diff": seed_diff * scale,
             }
             for kind, ends in (("", (low, high)), ("seed_", (seed_low, seed_high))):
-                mapped = sorted(e * scale for e in ends) if all(np.isfinite(ends)) else [math.nan] * 2
+                mapped = (
+                    sorted(e * scale for e in ends) if np.isfinite([*ends, scale]).all() else [math.nan] * 2
+                )
                 row[f"score_diff_{kind}ci_low"], row[f"score_diff_{kind}ci_high"] = mapped
             rows.append(row)
     return pd.DataFrame(rows, columns=list(DIFFERENCE_COLUMNS))
@@ -478,9 +495,15 @@ AGGREGATE_COLUMNS = (
     "iqm_score_ci_low",
     "iqm_score_ci_high",
 )
-AGGREGATE_BOOTSTRAP = (
-    2000  # resamples of the aggregates' CIs, drawn from a fixed seed: the same CSV each call
-)
+# resamples of the aggregates' CIs, each (method, env)'s drawn from its own fixed seed: the same CSV each
+# call, and a method's CI the same whatever else is evaluated beside it
+AGGREGATE_BOOTSTRAP = 10_000
+
+
+def _bootstrap_rng(method: str, env: str) -> np.random.Generator:
+    """The resampling of one method's seeds on one env: seeded by the two names (crc32, stable across
+    processes, unlike hash()), so adding a method or an env to an evaluation leaves the others' draws."""
+    return np.random.default_rng([zlib.crc32(method.encode()), zlib.crc32(env.encode())])
 
 
 def _run_scores(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
@@ -507,7 +530,6 @@ def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFr
     envs = env_order(summary["env"])
     reversed_envs = set(reversed_references(summary.drop_duplicates("env"))["env"])
     runs = _run_scores(episodes, summary)
-    rng = np.random.default_rng(0)
     rows = []
     for method in method_order(summary["method"]):
         score = summary[summary["method"] == method].set_index("env")["normalized_score"].astype(float)
@@ -524,7 +546,10 @@ def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFr
             row["iqm_score"] = float(scipy.stats.trim_mean(np.concatenate(per_env), 0.25))
             if all(len(r) > 1 and np.isfinite(r).all() for r in per_env):
                 # (B, n_e) resampled seed scores per env: the env's mean, and all of them for the IQM
-                drawn = [r[rng.integers(0, len(r), (AGGREGATE_BOOTSTRAP, len(r)))] for r in per_env]
+                drawn = [
+                    r[_bootstrap_rng(method, env).integers(0, len(r), (AGGREGATE_BOOTSTRAP, len(r)))]
+                    for env, r in zip(envs, per_env, strict=True)
+                ]
                 env_means = np.stack([d.mean(axis=1) for d in drawn], axis=1)
                 for name, values in (
                     ("mean", env_means.mean(axis=1)),
@@ -541,7 +566,7 @@ def _aggregate_rows(aggregate: pd.DataFrame, methods: list[str]) -> list[str]:
     """table.md's rows of `aggregate_scores`, under the envs' (with two envs or more)."""
     by_method = aggregate.set_index("method")
     lines = []
-    for label, name in (("mean", "mean"), ("IQM", "iqm")):
+    for label, name in (("mean over envs", "mean"), ("IQM over runs", "iqm")):
         cells = []
         for method in methods:
             r = by_method.loc[method]
@@ -551,7 +576,7 @@ def _aggregate_rows(aggregate: pd.DataFrame, methods: list[str]) -> list[str]:
             low, high = r[f"{name}_score_ci_low"], r[f"{name}_score_ci_high"]
             ci = f" [{low:.1f}, {high:.1f}]" if np.isfinite(low) and np.isfinite(high) else ""
             cells.append(f"{r[f'{name}_score']:.1f}{ci}")
-        lines.append(f"| *{label} over envs* | " + " | ".join(cells) + " |")
+        lines.append(f"| *{label}* | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -600,28 +625,40 @@ def _interval(low: float, high: float) -> str:
     return f"[{low:+.1f}, {high:+.1f}]" if np.isfinite(low) and np.isfinite(high) else "n/a"
 
 
-def _difference_rows(differences: pd.DataFrame) -> list[str]:
-    """table.md's table of `compute_differences`: each method against its env's best baseline, in R."""
+def _difference_rows(differences: pd.DataFrame, reversed_envs: list[str]) -> list[str]:
+    """table.md's table of `compute_differences`: each method against its env's best baseline, in R (and
+    the return's difference, whose sign R reverses on `reversed_envs`)."""
     lines = [
         "",
-        "Against each env's best baseline, in R: the difference of the mean scores, its 95% CI paired by "
-        "evaluation episode (the same start states for every method: Student's t over the episodes) and "
-        "over training seeds (Welch's t over the seeds' means, with its two-sided p-value; n/a with one "
-        "seed on a side). The pairing takes out how much the starts differ, not how much seeds do: only the "
-        "one over seeds says whether another set of seeds would keep the sign (differences.csv).",
+        "Against this call's best baseline on each env, in R: the difference of the mean scores (ΔJ: of "
+        "the mean returns), its 95% CI paired by evaluation episode (the same start states for every "
+        "method: Student's t over the episodes) and over training seeds (Welch's t over the seeds' means, "
+        "with its two-sided p-value, not adjusted for the table's several comparisons; n/a with one seed on "
+        "a side; in brackets the seeds of each). The pairing takes out how much the starts differ, not how "
+        "much seeds do: only the one over seeds says whether another set of seeds would keep the sign "
+        "(differences.csv).",
         "",
-        "| Environment | method | against | ΔR | 95% CI, paired by episode | 95% CI over seeds | p (seeds) |",
-        "|---|---|---|---:|---:|---:|---:|",
+        "| Environment | method | against | ΔR | ΔJ | 95% CI, paired by episode | 95% CI over seeds "
+        "| p (seeds) |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
     ]
     for r in differences.itertuples():
         delta = f"{r.score_diff:+.1f}" if np.isfinite(r.score_diff) else "n/a"
+        delta_j = f"{r.return_diff:+.4g}" if np.isfinite(r.return_diff) else "n/a"
         p_value = f"{r.seed_p_value:.2g}" if np.isfinite(r.seed_p_value) else "n/a"
         lines.append(
-            f"| {r.env} | {r.method} | {r.baseline} | {delta} | "
+            f"| {r.env} | {r.method} | {r.baseline} | {delta} | {delta_j} | "
             f"{_interval(r.score_diff_ci_low, r.score_diff_ci_high)} | "
             f"{_interval(r.score_diff_seed_ci_low, r.score_diff_seed_ci_high)} "
             f"({r.n_seeds} vs {r.baseline_n_seeds}) | {p_value} |"
         )
+    shown = [env for env in reversed_envs if env in set(differences["env"])]
+    if shown:
+        lines += [
+            "",
+            f"R is reversed on {', '.join(shown)} (J_best < J_random): there a ΔR below 0 is a higher "
+            "return (ΔJ above 0).",
+        ]
     return lines
 
 
@@ -677,7 +714,11 @@ def format_table(
             if (summary["n_seeds"] > 1).any()
             else []
         ),
-        *(_difference_rows(differences) if differences is not None and not differences.empty else []),
+        *(
+            _difference_rows(differences, reversed_envs)
+            if differences is not None and not differences.empty
+            else []
+        ),
         *(
             [
                 "",
