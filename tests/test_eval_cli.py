@@ -294,6 +294,23 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
     record = json.loads((root / "out_d" / "eval.json").read_text())
     assert record["args"]["reference"] == str(reference)
     assert record["reference_origin"] == {"episodes": EPISODES, "seed": 0}
+    # J_best is the reference's, but there is no baseline here to compare episodes with
+    assert "reacher1d: no baseline in this evaluation, so differences.csv has no row for it" in result.stderr
+    assert pd.read_csv(root / "out_d" / "differences.csv").empty
+    # other episodes than the reference's: its J_random and J_best met other start states, which is said
+    fewer = evoctl(
+        "eval",
+        f"runs={root / 'sweep' / 'reacher1d-mlp-seed0+budget=smoke'}",
+        "episodes=4",
+        f"reference={reference}",
+        f"out={root / 'out_d4'}",
+        cwd=root,
+    )
+    assert fewer.returncode == 0, fewer.stderr[-3000:]
+    assert (
+        f"was measured over {EPISODES} episodes of seed 0, and this evaluation runs 4 of seed 0"
+        in fewer.stderr
+    )
 
 
 def test_a_reference_origin_is_only_an_eval_json_that_wrote_that_summary(tmp_path):
