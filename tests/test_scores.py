@@ -626,6 +626,8 @@ def test_differences_pair_by_episode_and_compare_seeds_by_welch(episodes):
         (diff - welch, diff + welch)
     )
     assert row["seed_p_value"] == pytest.approx(2 * scipy.stats.t.sf(abs(diff) / np.sqrt(va + vb), df))
+    u = scipy.stats.mannwhitneyu(a, b, alternative="greater").statistic  # rliable's, over the seed pairs
+    assert row["prob_improvement"] == pytest.approx(u / 9)
     scale = 100.0 / (summary.loc[0, "best_baseline_return"] - random["ant"])
     assert row["score_diff"] == pytest.approx(d.mean() * scale)
     assert row["score_seed_diff"] == pytest.approx(diff * scale)
@@ -663,6 +665,12 @@ def test_differences_pair_by_episode_and_compare_seeds_by_welch(episodes):
     assert np.isnan(rows.loc["mlp", ["return_diff_seed_ci_low", "seed_p_value"]].astype(float)).all()
     assert rows.loc["mlp", "return_diff"] == pytest.approx(2.0) and rows.loc["mlp", "return_seed_diff"] == 2.0
     assert rows.loc["torque", "n_seeds"] == 0 and np.isnan(rows.loc["torque", "return_diff"])
+    assert rows.loc["mlp", "prob_improvement"] == 1.0 and np.isnan(rows.loc["torque", "prob_improvement"])
+    tied = pd.concat([flat, flat[flat["method"] == "pd"].assign(method="mlp[none]")], ignore_index=True)
+    returns = scores.compute_method_returns(tied)
+    summary_tied = scores.compute_summary(returns, scores.compute_references(returns, {"ant": 0.0}))
+    same = scores.compute_differences(tied, summary_tied).set_index("method").loc["mlp[none]"]
+    assert same["prob_improvement"] == 0.5 and same["return_diff"] == 0.0  # every pair a tie
     # one seed on a side: no CI over seeds, no p-value; the table shows both tables of differences
     one_seed = episodes[episodes["seed"] == 0]
     returns = scores.compute_method_returns(one_seed)

@@ -397,6 +397,7 @@ DIFFERENCE_COLUMNS = (
     "return_diff_seed_ci_low",  # its 95% CI by Welch's t over the seeds
     "return_diff_seed_ci_high",
     "seed_p_value",  # Welch's two-sided test over seeds: the method's and the baseline's seed means
+    "prob_improvement",  # P(a seed of the method has a higher mean return than a seed of the baseline)
     "score_diff",  # the same differences in R's units: 100 / (J_best - J_random) times the return's
     "score_diff_ci_low",
     "score_diff_ci_high",
@@ -454,6 +455,10 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
             seeds = by_seed.get((env, method), empty)
             seed_diff = float(seeds.mean() - base_seeds.mean()) if len(seeds) else math.nan
             seed_low, seed_high, p_value = _welch(seeds.to_numpy(), base_seeds.to_numpy())
+            # rliable's probability of improvement on one task: the Mann-Whitney U over all seed pairs, a
+            # tie counting one half (on returns: R's order reverses where J_best < J_random)
+            wins = seeds.to_numpy()[:, None] - base_seeds.to_numpy()[None, :]
+            prob = float(((wins > 0) + 0.5 * (wins == 0)).mean()) if wins.size else math.nan
             row = {
                 "env": env,
                 "method": method,
@@ -468,6 +473,7 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
                 "return_diff_seed_ci_low": seed_low,
                 "return_diff_seed_ci_high": seed_high,
                 "seed_p_value": p_value,
+                "prob_improvement": prob,
                 "score_diff": diff * scale,
                 "score_seed_diff": seed_diff * scale,
             }
@@ -634,23 +640,25 @@ def _difference_rows(differences: pd.DataFrame, reversed_envs: list[str]) -> lis
         "the mean returns), its 95% CI paired by evaluation episode (the same start states for every "
         "method: Student's t over the episodes) and over training seeds (Welch's t over the seeds' means, "
         "with its two-sided p-value, not adjusted for the table's several comparisons; n/a with one seed on "
-        "a side; in brackets the seeds of each). The pairing takes out how much the starts differ, not how "
-        "much seeds do: only the one over seeds says whether another set of seeds would keep the sign "
-        "(differences.csv).",
+        "a side; in brackets the seeds of each), and the probability that a seed of the method has a higher "
+        "mean return than one of the baseline (rliable's probability of improvement, over the seed pairs). "
+        "The pairing takes out how much the starts differ, not how much seeds do: only the ones over seeds "
+        "say whether another set of seeds would keep the sign (differences.csv).",
         "",
         "| Environment | method | against | ΔR | ΔJ | 95% CI, paired by episode | 95% CI over seeds "
-        "| p (seeds) |",
-        "|---|---|---|---:|---:|---:|---:|---:|",
+        "| p (seeds) | P(better seed) |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in differences.itertuples():
         delta = f"{r.score_diff:+.1f}" if np.isfinite(r.score_diff) else "n/a"
         delta_j = f"{r.return_diff:+.4g}" if np.isfinite(r.return_diff) else "n/a"
         p_value = f"{r.seed_p_value:.2g}" if np.isfinite(r.seed_p_value) else "n/a"
+        better = f"{r.prob_improvement:.2f}" if np.isfinite(r.prob_improvement) else "n/a"
         lines.append(
             f"| {r.env} | {r.method} | {r.baseline} | {delta} | {delta_j} | "
             f"{_interval(r.score_diff_ci_low, r.score_diff_ci_high)} | "
             f"{_interval(r.score_diff_seed_ci_low, r.score_diff_seed_ci_high)} "
-            f"({r.n_seeds} vs {r.baseline_n_seeds}) | {p_value} |"
+            f"({r.n_seeds} vs {r.baseline_n_seeds}) | {p_value} | {better} |"
         )
     shown = [env for env in reversed_envs if env in set(differences["env"])]
     if shown:
