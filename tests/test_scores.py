@@ -55,7 +55,7 @@ def test_ci_is_the_normal_approximation_and_contains_the_mean():
 
 def test_the_pooled_ci_is_students_t_over_the_episodes():
     """summary.csv's return_ci_*: t at n - 1 degrees of freedom over the pooled episodes of all seeds, so a
-    few episodes are not given the normal's interval (a fifth too narrow at 8)."""
+    few episodes are not given the normal's interval (17% too narrow at 8)."""
     x = [1.0, 2.0, 4.0, 8.0, 16.0, 3.0, 5.0, 7.0]
     method_returns = scores.compute_method_returns(
         make_episodes({("ant", "pd", 0): x[:4], ("ant", "pd", 1): x[4:]})
@@ -655,7 +655,6 @@ def test_differences_pair_by_episode_and_compare_seeds_by_welch(episodes):
     flat = make_episodes(
         {("ant", "pd", s): [1.0, 2.0] for s in range(3)} | {("ant", "mlp", s): [3.0, 4.0] for s in range(3)}
     )
-    flat.loc[flat["method"] == "mlp", "return"] += flat["seed"] * 0  # every seed's mean the same
     flat = pd.concat([flat, make_episodes({("ant", "torque", 0): [np.nan, np.nan]})], ignore_index=True)
     returns = scores.compute_method_returns(flat)
     table = scores.compute_differences(

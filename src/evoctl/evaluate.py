@@ -674,8 +674,8 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
         for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
             log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
         if fixed is not None:  # J_best is the reference's, but differences.csv compares this call's episodes
-            own = method_returns[~method_returns["method"].map(scores.is_evocontrol)]
-            for env in sorted(set(method_returns["env"]) - set(own.loc[own["mean_return"].notna(), "env"])):
+            own = scores.compute_best_baselines(method_returns)
+            for env in own.loc[own["best_baseline_method"] == "", "env"]:
                 log.warning("%s: no baseline in this evaluation, so differences.csv has no row for it", env)
         for ref in scores.reversed_references(references).itertuples():
             level = ref.best_baseline_return == ref.random_return

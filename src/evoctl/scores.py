@@ -4,7 +4,7 @@
 100 the best non-EvoControl method evaluated on that environment. Reported: the mean over all rollouts of all
 seeds with a 95% confidence interval, `mean ± t * std / sqrt(n)` over the n pooled per-episode values with
 Student's t at n - 1 degrees of freedom (1.966 at the paper's n = 384, where the normal's 1.960 is as good;
-2.36 at 8 episodes of one seed, where the normal would understate the interval by a fifth) [ours]. R is
+2.36 at 8 episodes of one seed, where the normal would understate the interval by 17%) [ours]. R is
 affine in J, so the score's mean and CI are the return's mapped through it: the best baseline then scores
 exactly 100 and the random reference exactly 0, with no rounding in between.
 
@@ -407,6 +407,16 @@ DIFFERENCE_COLUMNS = (
 )
 
 
+def _finite_episodes(episodes: pd.DataFrame) -> pd.DataFrame:
+    """The rows of episodes.csv whose return is finite (NaN physics is left out of every mean)."""
+    return episodes[np.isfinite(episodes["return"].to_numpy(np.float64))]
+
+
+def _seed_returns(finite: pd.DataFrame) -> pd.DataFrame:
+    """env, method, seed, return: each training seed's mean return over its finite episodes."""
+    return finite.groupby(["env", "method", "seed"], as_index=False)["return"].mean()
+
+
 def _welch(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     """(low, high, p) of Welch's 95% CI of mean(a) - mean(b) and its two-sided test; NaN with fewer than two
     values on a side, or none of spread on both (the t statistic is then undefined)."""
@@ -432,16 +442,17 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
     `return_seed_diff`: the same unless some episodes are not finite). A difference of R is the difference
     of returns times 100 / (J_best - J_random), its ends swapped where that is negative (R reversed: a
     higher return is a lower score). A method without a finite episode on the env gets a row of NaN."""
-    finite = episodes[np.isfinite(episodes["return"].to_numpy(np.float64))]
+    finite = _finite_episodes(episodes)
     by_episode = {key: g.groupby("episode")["return"].mean() for key, g in finite.groupby(["env", "method"])}
-    by_seed = {key: g.groupby("seed")["return"].mean() for key, g in finite.groupby(["env", "method"])}
+    by_seed = {
+        key: g.set_index("seed")["return"] for key, g in _seed_returns(finite).groupby(["env", "method"])
+    }
     empty = pd.Series(dtype=np.float64)
     rows = []
     for env, group in summary.groupby("env", sort=False):
-        baselines = group[~group["method"].map(is_evocontrol) & np.isfinite(group["mean_return"])]
-        if baselines.empty:
+        baseline = compute_best_baselines(group)["best_baseline_method"].iloc[0]  # "" where there is none
+        if not baseline:
             continue
-        baseline = compute_best_baselines(baselines)["best_baseline_method"].iloc[0]
         ref = group.iloc[0]
         span = ref["best_baseline_return"] - ref["random_return"]
         scale = 100.0 / span if np.isfinite(span) and span != 0 else math.nan
@@ -514,8 +525,7 @@ def _bootstrap_rng(method: str, env: str) -> np.random.Generator:
 
 def _run_scores(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
     """Per (env, method, seed): the seed's mean return over its finite episodes, as R (`score`)."""
-    finite = episodes[np.isfinite(episodes["return"].to_numpy(np.float64))]
-    runs = finite.groupby(["env", "method", "seed"], as_index=False)["return"].mean()
+    runs = _seed_returns(_finite_episodes(episodes))
     refs = summary.drop_duplicates("env")[["env", "random_return", "best_baseline_return"]]
     runs = runs.merge(refs, on="env", how="left")
     runs["score"] = compute_normalized(runs["return"], runs["random_return"], runs["best_baseline_return"])
