@@ -18,6 +18,7 @@ from evoctl.envs import make_env, make_options
 from evoctl.eval_args import UsageError, find_runs, parse_args
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
+    RunError,
     _training_identity,
     env_label,
     env_options,
@@ -26,6 +27,7 @@ from evoctl.evaluate import (
     method_labels,
     method_name,
     reference_origin,
+    restore_run,
     variant_configs,
 )
 
@@ -293,7 +295,7 @@ def test_reference_csv_fixes_the_scale_across_sweeps(evaluated):
     assert "was measured over" not in result.stderr  # the same episodes and seed: no warning
     record = json.loads((root / "out_d" / "eval.json").read_text())
     assert record["args"]["reference"] == str(reference)
-    assert record["reference_origin"] == {"episodes": EPISODES, "seed": 0}
+    assert record["reference_origin"] == {"episodes": EPISODES, "seed": 0, "checkpoint": None}
     # J_best is the reference's, but there is no baseline here to compare episodes with
     assert "reacher1d: no baseline in this evaluation, so differences.csv has no row for it" in result.stderr
     assert pd.read_csv(root / "out_d" / "differences.csv").empty
@@ -320,7 +322,14 @@ def test_a_reference_origin_is_only_an_eval_json_that_wrote_that_summary(tmp_pat
     assert reference_origin(summary) is None  # no eval.json beside it
     record = {"cwd": str(tmp_path), "args": {"out": "results", "episodes": 16, "seed": 3}}
     (out / "eval.json").write_text(json.dumps(record))
-    assert reference_origin(summary) == {"episodes": 16, "seed": 3}
+    assert reference_origin(summary) == {"episodes": 16, "seed": 3, "checkpoint": None}  # before checkpoint=
+    at_4 = {**record, "args": {**record["args"], "checkpoint": 4}}
+    (out / "eval.json").write_text(json.dumps(at_4))
+    assert reference_origin(summary) == {"episodes": 16, "seed": 3, "checkpoint": 4}
+    chained = {**record, "args": {**record["args"], "reference": "x.csv"}, "reference_origin": at_4["args"]}
+    (out / "eval.json").write_text(json.dumps(chained))  # its references came from an earlier call at 4
+    assert reference_origin(summary) == {"episodes": 16, "seed": 3, "checkpoint": 4}
+    (out / "eval.json").write_text(json.dumps(record))
     assert reference_origin(out / "my_refs.csv") is None  # another CSV in that directory
     (out / "eval.json").write_text(json.dumps({**record, "args": {**record["args"], "out": "elsewhere"}}))
     assert reference_origin(summary) is None  # a copied eval.json of another call
@@ -349,6 +358,14 @@ def test_checkpoint_scores_every_run_at_that_step_and_skips_the_runs_without_it(
     assert none.returncode != 0 and "Traceback" not in none.stderr
     assert f"{sweep / PD_RUN}: no complete checkpoint 3 (checkpoint=): it has 1, 2" in none.stderr
     assert "none of the 3 run(s) could be evaluated" in none.stderr
+    # a damaged checkpoint asked for by checkpoint=: the hint is another checkpoint=, not moving it aside
+    corrupt = root / "broken" / "corrupt-pd"
+    with pytest.raises(RunError, match="is partial or corrupt") as raised:
+        restore_run(corrupt, 2)
+    assert str(raised.value).endswith(
+        "; pass checkpoint=1 (every run's) to evaluate its checkpoint 1 instead"
+    )
+    assert "aside" not in str(raised.value)
 
 
 def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):

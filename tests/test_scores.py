@@ -2,6 +2,7 @@
 
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -143,6 +144,17 @@ def test_the_ci_over_seeds_is_students_t_over_each_seeds_mean_and_tabled_with_se
     assert one_seed[["return_seed_ci_low", "return_seed_ci_high"]].isna().all().all()  # unknown spread
     lone = scores.compute_summary(one_seed, scores.compute_references(one_seed, {"ant": 0.0, "hopper": 40.0}))
     assert "Over training seeds" not in scores.format_table(lone)
+    # where the scale came from: a reference= summary and the episodes, seed and checkpoint of its eval
+    fixed = Path("refs/summary.csv")
+    latest = scores.format_table(summary, reference=fixed, reference_origin={"episodes": 16, "seed": 2})
+    assert (
+        f"fixed by reference={fixed} (written by an evaluation of 16 episodes per checkpoint, seed=2), not"
+        in latest
+    )
+    at_4 = scores.format_table(
+        summary, reference=fixed, reference_origin={"episodes": 16, "seed": 2, "checkpoint": 4}
+    )
+    assert "episodes per checkpoint, seed=2, checkpoint 4 of each run), not computed" in at_4
 
 
 def test_the_seed_table_is_centred_on_the_seeds_means_and_counts_seeds_with_a_finite_episode():

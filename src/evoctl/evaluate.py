@@ -129,12 +129,17 @@ def _fill_empty(template_leaf):
     return template_leaf
 
 
-def _earlier_checkpoint_hint(run_dir: Path, step: int) -> str:
+def _earlier_checkpoint_hint(run_dir: Path, step: int, chosen: bool) -> str:
     """Where a damaged checkpoint can be gone back from (evaluation never picks an older one itself: the
-    table would mix training lengths without saying so)."""
+    table would mix training lengths without saying so). chosen: `step` was asked for by checkpoint=, so
+    moving it aside would not help; another checkpoint= would."""
     earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
     if not earlier:
         return "; it has no earlier checkpoint"
+    if chosen:
+        return (
+            f"; pass checkpoint={earlier[-1]} (every run's) to evaluate its checkpoint {earlier[-1]} instead"
+        )
     where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
     return (
         f"; move {where} aside to evaluate checkpoint {earlier[-1]} instead (or pass "
@@ -151,6 +156,7 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
         raise RunError(f"cannot list its checkpoints ({brief_error(err)})") from err
     if not steps:
         raise RunError(f"no complete checkpoint under {run_dir / checkpoint.CHECKPOINT_DIR}")
+    chosen = step is not None
     if step is None:
         step = steps[-1]
     elif step not in steps:
@@ -160,7 +166,7 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
     except Exception as err:
         raise RunError(
             f"checkpoint {step} is partial or corrupt: its meta does not read ({brief_error(err)})"
-            f"{_earlier_checkpoint_hint(run_dir, step)}"
+            f"{_earlier_checkpoint_hint(run_dir, step, chosen)}"
         ) from err
     try:
         cfg = to_train_config(upgrade_saved_config(meta["config"]))
@@ -173,7 +179,7 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
         gc.collect()  # let the other failed reads of this checkpoint report (muted) now
         raise RunError(
             f"checkpoint {step} is partial or corrupt, or does not match its config ({brief_error(err)})"
-            f"{_earlier_checkpoint_hint(run_dir, step)}"
+            f"{_earlier_checkpoint_hint(run_dir, step, chosen)}"
         ) from err
     state = jax.tree.map(_fill_empty, state)
     return RestoredRun(run_dir, step, cfg, state, finished=step >= cfg.budget.sections)
@@ -512,19 +518,30 @@ def _repeated(run_dir: Path, step: int, other: Path, other_step: int) -> str:
     )
 
 
+def _origin_of(record: dict) -> dict:
+    """`episodes`, `seed` and `checkpoint` (None: each run's latest; absent from an eval.json written
+    before checkpoint= was) of an eval.json's args or of the reference_origin it recorded."""
+    chosen = record.get("checkpoint")
+    return {
+        "episodes": int(record["episodes"]),
+        "seed": int(record["seed"]),
+        "checkpoint": None if chosen is None else int(chosen),
+    }
+
+
 def reference_origin(reference: Path) -> dict | None:
-    """The `episodes` and `seed` the references of the `reference=` CSV were measured over, where it is an
-    earlier summary.csv whose eval.json is beside it (and names that directory as its out): that
-    evaluation's, or, if it took its references from a `reference=` itself, the origin it recorded. None
-    where unknown."""
+    """The `episodes`, `seed` and `checkpoint` the references of the `reference=` CSV were measured over,
+    where it is an earlier summary.csv whose eval.json is beside it (and names that directory as its out):
+    that evaluation's, or, if it took its references from a `reference=` itself, the origin it recorded.
+    None where unknown."""
     try:
         record = json.loads((reference.parent / "eval.json").read_text())
         wrote = (Path(record["cwd"]) / record["args"]["out"]).resolve()
         if record["args"].get("reference") is not None:  # its references were not its own
             chained = record.get("reference_origin")
-            origin = {key: int(chained[key]) for key in ("episodes", "seed")} if chained else None
+            origin = _origin_of(chained) if chained else None
         else:
-            origin = {key: int(record["args"][key]) for key in ("episodes", "seed")}
+            origin = _origin_of(record["args"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
     return origin if wrote == reference.parent.resolve() and reference.name == "summary.csv" else None
@@ -578,7 +595,7 @@ def write_outputs(
         "runs_scored": sorted(episodes["run_dir"].astype(str).unique()),
         "not_evaluated": not_evaluated,
         "method_configs": variants or {},  # per variant label, every key its method's runs differ in
-        "reference_origin": origin,  # the episodes and seed of the eval that wrote args.reference, if known
+        "reference_origin": origin,  # episodes, seed, checkpoint of the eval that wrote args.reference
         "environment": environment_info(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }

@@ -743,7 +743,12 @@ def format_table(
                 f"J_random and J_best are fixed by reference={reference}"
                 + (
                     f" (written by an evaluation of {reference_origin['episodes']} episodes per checkpoint, "
-                    f"seed={reference_origin['seed']})"
+                    f"seed={reference_origin['seed']}"
+                    + (
+                        f", checkpoint {reference_origin['checkpoint']} of each run)"
+                        if reference_origin.get("checkpoint") is not None
+                        else ")"
+                    )
                     if reference_origin
                     else ""
                 )
