@@ -398,7 +398,7 @@ def test_rows_and_columns_read_in_order_with_numbers_compared_as_numbers():
     table = scores.format_table(summary, aggregate=scores.aggregate_scores(summary, episodes))
     rows = [line.split(" | ")[0][2:] for line in table.splitlines() if line.startswith("| ")]
     order = scores.env_order(envs)
-    aggregates = ["*mean over envs*", "*IQM over runs*"]
+    aggregates = ["*mean over envs*", "*IQM over runs*", "*P(better seed than the best baseline)*"]
     assert rows == ["Environment", *order, *aggregates, "Environment", *order]  # scores, then references
 
 
@@ -534,6 +534,12 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     lines = scores.format_table(summary, aggregate=aggregate.reset_index()).splitlines()
     assert "| *mean over envs* | 100.0 | n/a (4 of 5) | 266.0 |" in lines
     assert "| *IQM over runs* | 100.0 | n/a (4 of 5) | 126.7 |" in lines
+    # mlp's seed beats pd's on 4 of the 5 envs; pd against itself is a tie; torque misses an env
+    assert aggregate.loc["mlp", "prob_improvement"] == pytest.approx(0.8)
+    assert aggregate.loc["pd", "prob_improvement"] == 0.5
+    assert np.isnan(aggregate.loc["torque", "prob_improvement"])
+    assert aggregate["prob_improvement_ci_low"].isna().all()  # one seed per env
+    assert "| *P(better seed than the best baseline)* | 0.50 | n/a | 0.80 |" in lines
     assert "*mean over envs*" not in scores.format_table(summary)  # (no aggregate given)
     one_env = summary[summary["env"] == "ant"]
     assert "*mean over envs*" not in scores.format_table(one_env, aggregate=aggregate.reset_index())
@@ -544,6 +550,7 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     )
     aggregate = scores.aggregate_scores(flipped, episodes).set_index("method")
     assert (aggregate["n_envs_scored"] == 4).all() and aggregate["mean_score"].isna().all()
+    assert aggregate.loc["mlp", "prob_improvement"] == pytest.approx(0.8)  # of returns: R's sign aside
 
 
 def test_the_iqm_is_over_runs_and_the_aggregates_cis_resample_seeds_within_each_env():
@@ -579,6 +586,12 @@ def test_the_iqm_is_over_runs_and_the_aggregates_cis_resample_seeds_within_each_
         row["mean_score_ci_low"] >= (100.0 + 60.0) / 2 and row["mean_score_ci_high"] <= (300.0 + 2000.0) / 2
     )
     assert aggregate.loc["pd", ["mean_score_ci_low", "iqm_score_ci_high"]].tolist() == [100.0, 100.0]
+    # P(mlp's seed beats pd's): 3.5/4 on ant (its seed of score 100 ties pd's), 1/4 on hopper; resampled,
+    # each env's share stays between its extremes: ant's 0.5 (every seed the tie) to 1, hopper's 0 to 1
+    assert row["prob_improvement"] == pytest.approx((0.875 + 0.25) / 2)
+    low, high = row["prob_improvement_ci_low"], row["prob_improvement_ci_high"]
+    assert (0.5 + 0) / 2 <= low < row["prob_improvement"] < high <= 1.0
+    assert aggregate.loc["pd", ["prob_improvement_ci_low", "prob_improvement_ci_high"]].tolist() == [0.5, 0.5]
     again = scores.aggregate_scores(summary, episodes)
     pd.testing.assert_frame_equal(again, aggregate.reset_index())
     # a method more in the evaluation leaves mlp's draws, and so its CIs, as they were

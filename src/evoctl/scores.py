@@ -468,8 +468,8 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
             seed_low, seed_high, p_value = _welch(seeds.to_numpy(), base_seeds.to_numpy())
             # rliable's probability of improvement on one task: the Mann-Whitney U over all seed pairs, a
             # tie counting one half (on returns: R's order reverses where J_best < J_random)
-            wins = seeds.to_numpy()[:, None] - base_seeds.to_numpy()[None, :]
-            prob = float(((wins > 0) + 0.5 * (wins == 0)).mean()) if wins.size else math.nan
+            both = len(seeds) and len(base_seeds)
+            prob = float(_prob_improvement(seeds.to_numpy(), base_seeds.to_numpy())) if both else math.nan
             row = {
                 "env": env,
                 "method": method,
@@ -511,16 +511,34 @@ AGGREGATE_COLUMNS = (
     "iqm_score",  # the interquartile mean over all runs of all envs (each run's mean score)
     "iqm_score_ci_low",
     "iqm_score_ci_high",
+    # the mean over the envs of the probability that a seed of the method has a higher mean return than
+    # one of the env's best baseline (differences.csv's prob_improvement; the best baseline itself: 0.5)
+    "prob_improvement",
+    "prob_improvement_ci_low",  # 95% stratified bootstrap: both methods' seeds resampled within each env
+    "prob_improvement_ci_high",
 )
 # resamples of the aggregates' CIs, each (method, env)'s drawn from its own fixed seed: the same CSV each
 # call, and a method's CI the same whatever else is evaluated beside it
 AGGREGATE_BOOTSTRAP = 10_000
 
 
-def _bootstrap_rng(method: str, env: str) -> np.random.Generator:
-    """The resampling of one method's seeds on one env: seeded by the two names (crc32, stable across
-    processes, unlike hash()), so adding a method or an env to an evaluation leaves the others' draws."""
-    return np.random.default_rng([zlib.crc32(method.encode()), zlib.crc32(env.encode())])
+def _resample(values: np.ndarray, method: str, env: str) -> np.ndarray:
+    """(AGGREGATE_BOOTSTRAP, n): one method's n seeds' values on one env, resampled with replacement; drawn
+    from a generator seeded by the two names (crc32, stable across processes, unlike hash()), so adding a
+    method or an env to an evaluation leaves the others' draws, and a method's seeds are drawn alike for
+    each of its statistics."""
+    rng = np.random.default_rng([zlib.crc32(method.encode()), zlib.crc32(env.encode())])
+    return values[rng.integers(0, len(values), (AGGREGATE_BOOTSTRAP, len(values)))]
+
+
+def _prob_improvement(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """rliable's probability of improvement on one task: P(a > b) over all pairs of a's and b's values, a tie
+    counting one half (the Mann-Whitney U over len(a) len(b)), over the last axis: a (..., n), b (..., m)."""
+    total = 0.0
+    for j in range(b.shape[-1]):  # one of b's values at a time: a's memory, not (..., n, m)
+        d = a - b[..., j : j + 1]
+        total = total + ((d > 0) + 0.5 * (d == 0)).mean(axis=-1)
+    return np.asarray(total / b.shape[-1])
 
 
 def _run_scores(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
@@ -546,6 +564,8 @@ def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFr
     envs = env_order(summary["env"])
     reversed_envs = set(reversed_references(summary.drop_duplicates("env"))["env"])
     runs = _run_scores(episodes, summary)
+    seed_returns = {key: g["return"].to_numpy(np.float64) for key, g in runs.groupby(["env", "method"])}
+    best = compute_best_baselines(summary).set_index("env")["best_baseline_method"]
     rows = []
     for method in method_order(summary["method"]):
         score = summary[summary["method"] == method].set_index("env")["normalized_score"].astype(float)
@@ -562,10 +582,7 @@ def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFr
             row["iqm_score"] = float(scipy.stats.trim_mean(np.concatenate(per_env), 0.25))
             if all(len(r) > 1 and np.isfinite(r).all() for r in per_env):
                 # (B, n_e) resampled seed scores per env: the env's mean, and all of them for the IQM
-                drawn = [
-                    r[_bootstrap_rng(method, env).integers(0, len(r), (AGGREGATE_BOOTSTRAP, len(r)))]
-                    for env, r in zip(envs, per_env, strict=True)
-                ]
+                drawn = [_resample(r, method, env) for env, r in zip(envs, per_env, strict=True)]
                 env_means = np.stack([d.mean(axis=1) for d in drawn], axis=1)
                 for name, values in (
                     ("mean", env_means.mean(axis=1)),
@@ -574,8 +591,39 @@ def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFr
                 ):
                     low, high = np.percentile(values, [2.5, 97.5])
                     row[f"{name}_score_ci_low"], row[f"{name}_score_ci_high"] = float(low), float(high)
+        row.update(_aggregate_improvement(method, envs, seed_returns, best))
         rows.append(row)
     return pd.DataFrame(rows, columns=list(AGGREGATE_COLUMNS))
+
+
+def _aggregate_improvement(
+    method: str, envs: list[str], seed_returns: dict[tuple[str, str], np.ndarray], best: pd.Series
+) -> dict[str, float]:
+    """aggregate.csv's prob_improvement of `method` and its CI: the mean over `envs` of P(a seed of it has
+    a higher mean return than a seed of the env's best baseline `best[env]`), NaN unless every env has a
+    baseline and both have a finite seed there; the CI NaN unless every such side has two seeds or more."""
+    out = dict.fromkeys(("prob_improvement", "prob_improvement_ci_low", "prob_improvement_ci_high"), math.nan)
+    baselines = [best.get(env, "") for env in envs]
+    if not all(baselines):
+        return out
+    sides = [
+        (seed_returns.get((env, method)), seed_returns.get((env, base)))
+        for env, base in zip(envs, baselines, strict=True)
+    ]
+    if any(a is None or b is None for a, b in sides):
+        return out
+    out["prob_improvement"] = float(np.mean([_prob_improvement(a, b) for a, b in sides]))
+    if all(len(a) > 1 and len(b) > 1 for a, b in sides):
+        values = np.mean(
+            [
+                _prob_improvement(_resample(a, method, env), _resample(b, base, env))
+                for env, base, (a, b) in zip(envs, baselines, sides, strict=True)
+            ],
+            axis=0,
+        )
+        low, high = np.percentile(values, [2.5, 97.5])
+        out["prob_improvement_ci_low"], out["prob_improvement_ci_high"] = float(low), float(high)
+    return out
 
 
 def _aggregate_rows(aggregate: pd.DataFrame, methods: list[str]) -> list[str]:
@@ -593,6 +641,13 @@ def _aggregate_rows(aggregate: pd.DataFrame, methods: list[str]) -> list[str]:
             ci = f" [{low:.1f}, {high:.1f}]" if np.isfinite(low) and np.isfinite(high) else ""
             cells.append(f"{r[f'{name}_score']:.1f}{ci}")
         lines.append(f"| *{label}* | " + " | ".join(cells) + " |")
+    cells = []
+    for method in methods:
+        r = by_method.loc[method]
+        low, high = r["prob_improvement_ci_low"], r["prob_improvement_ci_high"]
+        ci = f" [{low:.2f}, {high:.2f}]" if np.isfinite(low) and np.isfinite(high) else ""
+        cells.append(f"{r['prob_improvement']:.2f}{ci}" if np.isfinite(r["prob_improvement"]) else "n/a")
+    lines.append("| *P(better seed than the best baseline)* | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -715,7 +770,10 @@ def format_table(
             " Under the envs: each method's mean of its scores over the envs and interquartile mean (IQM: "
             "the mean of the middle half of its runs' scores, a run being one seed on one env), with 95% "
             "stratified bootstrap CIs over the seeds where every env has two or more (aggregate.csv); n/a "
-            "where it has no score on some env."
+            "where it has no score on some env. Then the mean over the envs of the probability that a seed "
+            "of the method has a higher mean return than a seed of the env's best baseline (rliable's "
+            "probability of improvement; 0.5 for the best baseline itself on its env), with its bootstrap "
+            "CI."
             if len(envs) > 1 and aggregate is not None
             else ""
         ),
