@@ -10,7 +10,7 @@ import pytest
 
 from evoctl.controllers import make_controller
 from evoctl.envs import make_env
-from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, rollout_returns
+from evoctl.envs.bilevel import BiLevelEnv, VecBiLevelEnv, _is_nan_state, rollout_returns
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +92,12 @@ def test_nan_physics_is_reset_counted_and_does_not_poison_the_batch(env):
     assert float(state.nan_resets) == 1.0 and float(state.reward[2]) == 0.0
     assert np.isfinite(np.asarray(state.obs)).all() and np.isfinite(np.asarray(state.reward)).all()
     assert float(state.info["truncation"][2]) == 0.0  # a NaN is a termination: no bootstrapping from it
+    # an infinite obs, reward or physics (an exploding state, before it turns NaN) is caught the same way
+    sim = state.sim
+    obs, reward = sim.obs.at[0, 0].set(jnp.inf), sim.reward.at[1].set(-jnp.inf)
+    qpos = sim.pipeline_state.q.at[3, 0].set(jnp.inf)
+    exploded = sim.replace(obs=obs, pipeline_state=sim.pipeline_state.replace(q=qpos))
+    np.testing.assert_array_equal(_is_nan_state(exploded, reward), [True, True, False, True])
 
 
 def test_past_the_episode_end_what_callers_read_stays_frozen():

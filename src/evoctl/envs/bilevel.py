@@ -135,11 +135,13 @@ class VecState:
 
 
 def _is_nan_state(sim: State, reward: jax.Array) -> jax.Array:
-    """[N] where the obs, the reward or (for an episode still running) the physics is NaN. Past an episode's
-    end the physics runs on unread (`freeze_after_end`) and is replaced by the reset, so it is not checked."""
+    """[N] where the obs, the reward or (for an episode still running) the physics is NaN or infinite (an
+    exploding MJX state is often inf before it is NaN, and an inf reward would poison PPO's return
+    normalizer for the rest of the run). Past an episode's end the physics runs on unread
+    (`freeze_after_end`) and is replaced by the reset, so it is not checked."""
     pipeline = sim.pipeline_state
-    bad = jnp.isnan(sim.obs).any(-1) | jnp.isnan(reward)
-    physics = jnp.isnan(pipeline.q).any(-1) | jnp.isnan(pipeline.qd).any(-1)
+    bad = ~jnp.isfinite(sim.obs).all(-1) | ~jnp.isfinite(reward)
+    physics = ~jnp.isfinite(pipeline.q).all(-1) | ~jnp.isfinite(pipeline.qd).all(-1)
     return bad | (physics & (sim.done == 0))
 
 
