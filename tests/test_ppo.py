@@ -195,6 +195,23 @@ def test_config_validation():
     assert (cfg.batch_size, cfg.minibatch_size) == (10240, 1280)
 
 
+def test_the_annealed_learning_rate_steps_down_once_per_update_as_purejaxrl():
+    """ppo.anneal_lr: lr (1 - u / total_updates) for every SGD step of update u (PureJaxRL's schedule), so
+    Adam's steps under a constant gradient (each about the learning rate long) fall by lr / 3 per update."""
+    cfg = PPOConfig(num_envs=4, num_steps=2, num_minibatches=2, update_epochs=2, anneal_lr=True)
+    reset_fn, step_fn = make_point_env(cfg.num_envs)
+    ppo = PPO(cfg=cfg, reset_fn=reset_fn, step_fn=step_fn, obs_size=2, action_size=1, total_updates=3)
+    optimizer, params = ppo.optimizer, jnp.zeros(1)
+    opt_state, steps = optimizer.init(params), []
+    for _ in range(12):  # 3 updates of 2 epochs x 2 minibatches
+        update, opt_state = optimizer.update(jnp.ones(1), opt_state, params)
+        steps.append(-float(update[0]))
+    expected = cfg.learning_rate * np.repeat([1.0, 2 / 3, 1 / 3], 4)
+    np.testing.assert_allclose(steps, expected, rtol=1e-3)
+    with pytest.raises(ValueError, match="ppo.anneal_lr needs a positive total_updates"):
+        PPO(cfg=cfg, reset_fn=reset_fn, step_fn=step_fn, obs_size=2, action_size=1)
+
+
 def test_learning_probe_beats_random():
     """300 updates of 64 envs x 10 steps at the default learning rate, on CPU.
 

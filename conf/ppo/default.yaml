@@ -10,7 +10,7 @@ clip_eps: 0.2
 ent_coef: 0.0
 vf_coef: 0.5
 max_grad_norm: 0.5
-anneal_lr: false
+anneal_lr: false         # true: lr falls linearly to 0 over the run, one step per update (PureJaxRL)
 hidden_sizes: [256, 256]  # [ours]: PureJaxRL's continuous-control actor-critic
 normalize_obs: true       # running mean/std of the high-level observation
 normalize_reward: true    # rewards / running std of the discounted return (PureJaxRL NORMALIZE_ENV)

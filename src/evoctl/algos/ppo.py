@@ -179,9 +179,10 @@ class PPO:
     def optimizer(self) -> optax.GradientTransformation:
         cfg = self.cfg
         learning_rate = cfg.learning_rate
-        if cfg.anneal_lr:
-            num_sgd_steps = self.total_updates * cfg.update_epochs * cfg.num_minibatches
-            learning_rate = optax.linear_schedule(cfg.learning_rate, 0.0, num_sgd_steps)
+        if cfg.anneal_lr:  # as PureJaxRL: one step down per update (not per SGD step), to 0 after the last
+            per_update = cfg.update_epochs * cfg.num_minibatches
+            total, lr = self.total_updates, cfg.learning_rate
+            learning_rate = lambda count: lr * (1.0 - (count // per_update) / total)
         return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(learning_rate, eps=1e-5))
 
     @functools.partial(jax.jit, static_argnums=0)
