@@ -56,6 +56,12 @@ def test_alpha_follows_the_schedule_and_ends_at_zero(evocontrol_run):
     # PPO of section k at alpha(k/K), PGPE at alpha((k+1)/K), K = 2, linear
     assert alphas == {("ppo", 0): 1.0, ("pgpe", 0): 0.5, ("ppo", 1): 0.5, ("pgpe", 1): 0.0}
     assert summary["final_alpha"] == 0.0
+    # each phase's first call compiles it (PGPE's maybe ahead, while PPO ran): its rows' steps_per_s say so
+    flags = {}
+    for r in rows:
+        flags.setdefault((r["phase"], int(r["section"])), set()).add(r["includes_compile"])
+    assert flags[("ppo", 0)] == {"1"} and flags[("ppo", 1)] == {"0"} and flags[("pgpe", 1)] == {"0"}
+    assert flags[("pgpe", 0)] in ({"0"}, {"1"})
 
 
 COS_FIFTH = 0.5 * (1 + math.cos(math.pi / 5))  # cosine at p = 0.2

@@ -210,7 +210,8 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
     assert summary_full["resumed_from"] == [] and summary_resumed["resumed_from"] == [1]
     rows_full = (full / "metrics.csv").read_text().splitlines()
     rows_resumed = (killed / "metrics.csv").read_text().splitlines()
-    strip_timing = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # steps_per_s, wall_s differ
+    # steps_per_s, wall_s, includes_compile (the resume compiles again) differ
+    strip_timing = lambda rows: [",".join(r.split(",")[:-3]) for r in rows]
     assert strip_timing(rows_full) == strip_timing(rows_resumed)
     # TensorBoard shows the redone updates once: the points the killed attempt logged after checkpoint 1
     # are purged, the event files hold them twice

@@ -47,6 +47,11 @@ class ProgressReporter:
     def __exit__(self, *exc):
         return self._progress.__exit__(*exc)
 
+    def includes_compile(self, phase: str, steps: int, compiled: bool = False) -> bool:
+        """Whether `update`, called next with this chunk, counts its time as including the compilation: the
+        phase's first chunk of `steps` in this process, unless `compiled` (ahead, on another thread)."""
+        return (phase, steps) not in self._compiled and not compiled
+
     def update(
         self,
         sim_steps: int,
@@ -61,7 +66,7 @@ class ProgressReporter:
         mean rate of the chunks so far, leaving out each phase's first chunk of each size in this process
         (it includes the compilation) unless `compiled` says the phase was compiled before the chunk began
         (ahead, on another thread); marked "~" until every phase has a timed chunk."""
-        compiling = (phase, steps) not in self._compiled and not compiled
+        compiling = self.includes_compile(phase, steps, compiled)
         self._compiled.add((phase, steps))
         if not compiling:
             self._timed_phases.add(phase)

@@ -78,6 +78,7 @@ METRIC_COLUMNS = (
     "train/pgpe/mean_stdev",
     "steps_per_s",
     "wall_s",
+    "includes_compile",  # 1 where the row's steps_per_s includes the phase's compilation in this process
 )
 VERSIONED_PACKAGES = (
     "evoctl",
@@ -882,6 +883,7 @@ def _train_in(
                     "alpha": alpha_ppo,
                     "steps_per_s": sim / dt,
                     "wall_s": time.perf_counter() - t_run,
+                    "includes_compile": int(progress.includes_compile("ppo", sim)),
                 }
                 rows = _rows(
                     metrics,
@@ -908,6 +910,7 @@ def _train_in(
                 pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
                 jax.block_until_ready(pgpe_state)
                 dt = time.perf_counter() - t0
+                ran_ahead = pgpe_phase.compiled_before_first_call()
                 sim = trainer.pgpe_sim_steps_per_section()
                 per_gen = sim // cfg.pgpe.generations
                 gens = np.arange(cfg.pgpe.generations)
@@ -921,12 +924,12 @@ def _train_in(
                     "steps_per_s": sim / dt,
                     "ppo_steps": counters["ppo_steps"],
                     "wall_s": time.perf_counter() - t_run,
+                    "includes_compile": int(progress.includes_compile("pgpe", sim, ran_ahead)),
                 }
                 rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
                 metrics_log.write(rows)
                 check_diverged(rows, "pgpe", section)
                 fitness = rows[-1]["train/pgpe/mean_fitness"]
-                ran_ahead = pgpe_phase.compiled_before_first_call()
                 progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
                 ctrl_c.check()
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
