@@ -896,8 +896,12 @@ def _train_in(
                 )
                 metrics_log.write(rows)
                 check_diverged(rows, "ppo", section)
-                returns = [r["train/return"] for r in rows if np.isfinite(r["train/return"])]
-                chunk_return = float(np.mean(returns)) if returns else float("nan")
+                # the chunk's mean episode return: each update's mean weighted by its episodes
+                ended = [
+                    (r["train/return"], r["train/episodes"]) for r in rows if np.isfinite(r["train/return"])
+                ]
+                n_ended = sum(n for _, n in ended)
+                chunk_return = sum(j * n for j, n in ended) / n_ended if n_ended else float("nan")
                 progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
                 ctrl_c.check()
             _fault_injection(f"{section}.ppo")
