@@ -124,6 +124,10 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     best = summary["best_baseline_method"].iloc[0]
     assert (differences["baseline"] == best).all() and best not in set(differences["method"])
     assert differences["return_diff_ci_low"].notna().all() and differences["seed_p_value"].isna().all()
+    # one env: the probability of improvement over envs is the env's; the best baseline's own is 0.5
+    improvement = aggregate.set_index("method")["prob_improvement"]
+    assert improvement[best] == 0.5 and aggregate["prob_improvement_ci_low"].isna().all()  # one seed
+    np.testing.assert_array_equal(improvement[differences["method"]], differences["prob_improvement"])
     assert len(episodes) == len(RUNS) * EPISODES
     for _, run in episodes.groupby("run_dir"):
         assert list(run["episode"]) == list(range(EPISODES))
