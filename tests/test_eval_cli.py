@@ -370,6 +370,16 @@ def test_checkpoint_scores_every_run_at_that_step_and_skips_the_runs_without_it(
         "; pass checkpoint=1 (every run's) to evaluate its checkpoint 1 instead"
     )
     assert "aside" not in str(raised.value)
+    first_damaged = root / "first-damaged-pd"  # its checkpoint 1 damaged: the nearest other is the later 2
+    shutil.copytree(sweep / PD_RUN, first_damaged)
+    for path in (first_damaged / "checkpoints" / "1" / "state").rglob("*"):
+        if path.is_file() and "/d/" in str(path):
+            path.write_bytes(path.read_bytes()[:10])
+    with pytest.raises(RunError, match="checkpoint 1 is partial or corrupt") as raised:
+        restore_run(first_damaged, 1)
+    assert str(raised.value).endswith(
+        "; pass checkpoint=2 (every run's) to evaluate its checkpoint 2 instead"
+    )
 
 
 def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):

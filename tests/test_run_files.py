@@ -45,3 +45,30 @@ def test_orbax_metadata_notices_come_once_per_file_as_a_warning(caplog):
         ("WARNING", f"{missing} is missing (Orbax's record of the save, not its data)"),
         ("ERROR", "another error"),
     ]
+
+
+def test_a_resumed_metrics_csv_of_an_older_evoctl_keeps_its_rows_under_todays_columns(tmp_path):
+    """A run whose metrics.csv predates a column (includes_compile) resumes: its rows of the sections kept are
+    rewritten under METRIC_COLUMNS, the new column empty, and the resumed rows append below them."""
+    import csv
+
+    from evoctl.train import METRIC_COLUMNS, MetricsLog
+
+    older = [c for c in METRIC_COLUMNS if c != "includes_compile"]
+    row = lambda section: (
+        {c: "" for c in older} | {"phase": "ppo", "section": str(section), "sim_steps": "10"}
+    )
+    with (tmp_path / "metrics.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, older)
+        writer.writeheader()
+        writer.writerows([row(0), row(1)])
+    log = MetricsLog(tmp_path, keep_sections_below=1)
+    log.write([{"phase": "ppo", "section": 1, "sim_steps": 20, "includes_compile": 1}])
+    log.close()
+    with (tmp_path / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == METRIC_COLUMNS
+    assert [(r["section"], r["sim_steps"], r["includes_compile"]) for r in rows] == [
+        ("0", "10", ""),
+        ("1", "20", "1"),
+    ]

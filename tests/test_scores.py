@@ -551,6 +551,21 @@ def test_the_aggregate_over_envs_is_the_mean_median_and_iqm_of_complete_methods(
     aggregate = scores.aggregate_scores(flipped, episodes).set_index("method")
     assert (aggregate["n_envs_scored"] == 4).all() and aggregate["mean_score"].isna().all()
     assert aggregate.loc["mlp", "prob_improvement"] == pytest.approx(0.8)  # of returns: R's sign aside
+    # an env where only EvoControl ran (its J_best from a reference= CSV) has no baseline to compare seeds
+    # with: no probability of improvement over the envs; nor where a method has no finite episode on one
+    alone = {**runs, ("swimmer", "mlp", 0): [3.0, 4.0], ("walker2d", "torque", 0): [5.0, 5.0]}
+    alone[("ant", "torque", 0)] = [math.nan, math.nan]
+    more = make_episodes(alone)
+    returns = scores.compute_method_returns(more)
+    refs = scores.compute_references(returns, dict.fromkeys([*envs, "swimmer"], 0.0))
+    aggregate = scores.aggregate_scores(scores.compute_summary(returns, refs), more).set_index("method")
+    assert aggregate["prob_improvement"].isna().all()
+    without = make_episodes({k: v for k, v in alone.items() if k[0] != "swimmer"})
+    returns = scores.compute_method_returns(without)
+    refs = scores.compute_references(returns, dict.fromkeys(envs, 0.0))
+    aggregate = scores.aggregate_scores(scores.compute_summary(returns, refs), without).set_index("method")
+    assert aggregate.loc["mlp", "prob_improvement"] == pytest.approx(0.8)
+    assert np.isnan(aggregate.loc["torque", "prob_improvement"])  # no finite episode on ant
 
 
 def test_the_iqm_is_over_runs_and_the_aggregates_cis_resample_seeds_within_each_env():

@@ -132,14 +132,16 @@ def _fill_empty(template_leaf):
 def _earlier_checkpoint_hint(run_dir: Path, step: int, chosen: bool) -> str:
     """Where a damaged checkpoint can be gone back from (evaluation never picks an older one itself: the
     table would mix training lengths without saying so). chosen: `step` was asked for by checkpoint=, so
-    moving it aside would not help; another checkpoint= would."""
-    earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
+    moving it aside would not help; another checkpoint= would: the nearest, the earlier where two are."""
+    steps = checkpoint.complete_steps(run_dir)
+    if chosen:
+        others = sorted((s for s in steps if s != step), key=lambda s: (abs(s - step), s))
+        if not others:
+            return "; it has no other checkpoint"
+        return f"; pass checkpoint={others[0]} (every run's) to evaluate its checkpoint {others[0]} instead"
+    earlier = [s for s in steps if s < step]
     if not earlier:
         return "; it has no earlier checkpoint"
-    if chosen:
-        return (
-            f"; pass checkpoint={earlier[-1]} (every run's) to evaluate its checkpoint {earlier[-1]} instead"
-        )
     where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
     return (
         f"; move {where} aside to evaluate checkpoint {earlier[-1]} instead (or pass "

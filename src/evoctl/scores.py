@@ -512,7 +512,8 @@ AGGREGATE_COLUMNS = (
     "iqm_score_ci_low",
     "iqm_score_ci_high",
     # the mean over the envs of the probability that a seed of the method has a higher mean return than
-    # one of the env's best baseline (differences.csv's prob_improvement; the best baseline itself: 0.5)
+    # one of the env's best baseline in this call (differences.csv's prob_improvement; that baseline
+    # itself: 0.5)
     "prob_improvement",
     "prob_improvement_ci_low",  # 95% stratified bootstrap: both methods' seeds resampled within each env
     "prob_improvement_ci_high",
@@ -771,9 +772,8 @@ def format_table(
             "the mean of the middle half of its runs' scores, a run being one seed on one env), with 95% "
             "stratified bootstrap CIs over the seeds where every env has two or more (aggregate.csv); n/a "
             "where it has no score on some env. Then the mean over the envs of the probability that a seed "
-            "of the method has a higher mean return than a seed of the env's best baseline (rliable's "
-            "probability of improvement; 0.5 for the best baseline itself on its env), with its bootstrap "
-            "CI."
+            "of the method has a higher mean return than a seed of this call's best baseline on the env "
+            "(rliable's probability of improvement; 0.5 for that baseline itself), with its bootstrap CI."
             if len(envs) > 1 and aggregate is not None
             else ""
         ),
