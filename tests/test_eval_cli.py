@@ -59,16 +59,21 @@ def sweep(tmp_path_factory) -> Path:
     return sweep
 
 
+def damage_state(run: Path, step: int) -> None:
+    """Truncates the array data files of checkpoint `step`'s state, as a copy cut short leaves them."""
+    data = [p for p in (run / "checkpoints" / str(step) / "state").rglob("*") if p.is_file()]
+    data = [p for p in data if "/d/" in str(p)]
+    assert data
+    for path in data:
+        path.write_bytes(path.read_bytes()[:10])
+
+
 def make_bad_runs(sweep: Path, broken: Path) -> None:
     """A corrupt checkpoint, one of a config this version cannot build, and a run without checkpoints."""
     corrupt = broken / "corrupt-pd"
     shutil.copytree(sweep / PD_RUN, corrupt)
     step = checkpoint.latest_step(corrupt)
-    data = [p for p in (corrupt / "checkpoints" / str(step) / "state").rglob("*") if p.is_file()]
-    data = [p for p in data if "/d/" in str(p)]
-    assert data
-    for path in data:
-        path.write_bytes(path.read_bytes()[:10])
+    damage_state(corrupt, step)
     incompatible = broken / "incompatible-torque"
     shutil.copytree(sweep / RUNS[2], incompatible)
     meta_file = incompatible / "checkpoints" / str(step) / "meta" / "metadata"
@@ -372,9 +377,7 @@ def test_checkpoint_scores_every_run_at_that_step_and_skips_the_runs_without_it(
     assert "aside" not in str(raised.value)
     first_damaged = root / "first-damaged-pd"  # its checkpoint 1 damaged: the nearest other is the later 2
     shutil.copytree(sweep / PD_RUN, first_damaged)
-    for path in (first_damaged / "checkpoints" / "1" / "state").rglob("*"):
-        if path.is_file() and "/d/" in str(path):
-            path.write_bytes(path.read_bytes()[:10])
+    damage_state(first_damaged, 1)
     with pytest.raises(RunError, match="checkpoint 1 is partial or corrupt") as raised:
         restore_run(first_damaged, 1)
     assert str(raised.value).endswith(

@@ -1,6 +1,7 @@
 """The run's small files and log lines that evoctl writes around Orbax: strict JSON, and Orbax's notices of a
 step's damaged or missing metadata, given once per file as a warning."""
 
+import csv
 import json
 import logging
 import math
@@ -8,6 +9,7 @@ import math
 import numpy as np
 
 from evoctl import checkpoint
+from evoctl.train import METRIC_COLUMNS, MetricsLog
 
 
 def test_json_files_are_strict_with_null_for_every_non_finite_number(tmp_path):
@@ -50,10 +52,6 @@ def test_orbax_metadata_notices_come_once_per_file_as_a_warning(caplog):
 def test_a_resumed_metrics_csv_of_an_older_evoctl_keeps_its_rows_under_todays_columns(tmp_path):
     """A run whose metrics.csv predates a column (includes_compile) resumes: its rows of the sections kept are
     rewritten under METRIC_COLUMNS, the new column empty, and the resumed rows append below them."""
-    import csv
-
-    from evoctl.train import METRIC_COLUMNS, MetricsLog
-
     older = [c for c in METRIC_COLUMNS if c != "includes_compile"]
     row = lambda section: (
         {c: "" for c in older} | {"phase": "ppo", "section": str(section), "sim_steps": "10"}

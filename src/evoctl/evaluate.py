@@ -129,7 +129,7 @@ def _fill_empty(template_leaf):
     return template_leaf
 
 
-def _earlier_checkpoint_hint(run_dir: Path, step: int, chosen: bool) -> str:
+def _other_checkpoint_hint(run_dir: Path, step: int, chosen: bool) -> str:
     """Where a damaged checkpoint can be gone back from (evaluation never picks an older one itself: the
     table would mix training lengths without saying so). chosen: `step` was asked for by checkpoint=, so
     moving it aside would not help; another checkpoint= would: the nearest, the earlier where two are."""
@@ -168,7 +168,7 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
     except Exception as err:
         raise RunError(
             f"checkpoint {step} is partial or corrupt: its meta does not read ({brief_error(err)})"
-            f"{_earlier_checkpoint_hint(run_dir, step, chosen)}"
+            f"{_other_checkpoint_hint(run_dir, step, chosen)}"
         ) from err
     try:
         cfg = to_train_config(upgrade_saved_config(meta["config"]))
@@ -181,7 +181,7 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
         gc.collect()  # let the other failed reads of this checkpoint report (muted) now
         raise RunError(
             f"checkpoint {step} is partial or corrupt, or does not match its config ({brief_error(err)})"
-            f"{_earlier_checkpoint_hint(run_dir, step, chosen)}"
+            f"{_other_checkpoint_hint(run_dir, step, chosen)}"
         ) from err
     state = jax.tree.map(_fill_empty, state)
     return RestoredRun(run_dir, step, cfg, state, finished=step >= cfg.budget.sections)

@@ -559,7 +559,8 @@ def aggregate_scores(summary: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFr
     or seed). Each with a 95% percentile CI by the stratified bootstrap: the training seeds resampled with
     replacement within each env, AGGREGATE_BOOTSTRAP times (NaN unless every env has two seeds or more).
     NaN unless the method is scored on every env, since an aggregate over other envs would not compare;
-    an env where J_best < J_random (R reversed: a higher score is a lower return) counts as not scored."""
+    an env where J_best < J_random (R reversed: a higher score is a lower return) counts as not scored.
+    And the probability of improvement over each env's best baseline (`_aggregate_improvement`)."""
     import scipy.stats  # (see `compute_ci`)
 
     envs = env_order(summary["env"])
