@@ -165,6 +165,28 @@ def test_nonfinite_fitness_ranks_worst():
     assert float(metrics["train/pgpe/max_fitness"]) == 3.0
 
 
+@pytest.mark.parametrize("tied", [jnp.full(6, 2.5), jnp.full(6, jnp.nan)], ids=["one value", "all nan"])
+def test_a_generation_of_tied_fitness_leaves_the_search_where_it_was(tied):
+    """Centred ranks would break the tie by index and move the centre at random (evojax's PGPE does)."""
+    cfg = pgpe.PGPEConfig(pop_size=6)
+    state = pgpe.init(cfg, jnp.linspace(-1.0, 1.0, 3), jax.random.PRNGKey(0))
+    state, population, aux = pgpe.ask(cfg, state)
+    state, _ = pgpe.tell(cfg, state, aux, jnp.array([3.0, 1.0, 4.0, 1.5, 5.0, 9.0]))
+    moved = state  # one informative generation first: Adam's moments are not zero
+    state, population, aux = pgpe.ask(cfg, state)
+    state, _ = pgpe.tell(cfg, state, aux, tied)
+    assert int(state.generation) == 2
+    for before, after in zip(
+        jax.tree.leaves((moved.center, moved.stdev, moved.opt_state)),
+        jax.tree.leaves((state.center, state.stdev, state.opt_state)),
+    ):
+        np.testing.assert_array_equal(after, before)
+    # the next informative generation moves it again
+    state, population, aux = pgpe.ask(cfg, state)
+    state, _ = pgpe.tell(cfg, state, aux, jnp.arange(6.0))
+    assert float(jnp.max(jnp.abs(state.center - moved.center))) > 1e-4
+
+
 def test_flatten_and_unflatten_population():
     params = {"w": jnp.arange(6.0).reshape(2, 3), "b": jnp.array([7.0, 8.0])}
     flat, unravel = pgpe.flatten_params(params)

@@ -177,11 +177,22 @@ def tell(
     grad_center, grad_stdev = evojax_pgpe.compute_reinforce_update(
         fitness_scores=scores, scaled_noises=aux.scaled_noises, stdev=state.stdev
     )
-    state = _update_center(cfg, state, grad_center)
-    state = state.replace(
+    updated = _update_center(cfg, state, grad_center)
+    updated = updated.replace(
         stdev=evojax_pgpe.update_stdev(
             stdev=state.stdev, lr=cfg.stdev_lr, grad=grad_stdev, max_change=cfg.stdev_max_change
-        ),
+        )
+    )
+    # A generation whose fitness is all one value (every individual diverged, or the low level's output is
+    # weighted by 1 - alpha = 0) says nothing about the centre, but centred ranks break the tie by index and
+    # would move it in a random direction (evojax does): such a generation leaves centre, stdev and the
+    # optimizer's moments as they were, and counts as run.
+    informative = jnp.max(fitness) > jnp.min(fitness)
+    keep = lambda new, old: jnp.where(informative, new, old)
+    state = state.replace(
+        center=keep(updated.center, state.center),
+        stdev=keep(updated.stdev, state.stdev),
+        opt_state=jax.tree.map(keep, updated.opt_state, state.opt_state),
         generation=state.generation + 1,
     )
     metrics = {
