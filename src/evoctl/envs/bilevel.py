@@ -115,7 +115,8 @@ class VecState:
     """The batched high-level env's state; `obs`, `reward`, `done`, `info` are what PPO reads.
 
     info: truncation [N], final_obs [N, obs] (before the auto-reset), episode_return [N] and
-    episode_violations [N] (valid where done), nan [N] (1 where the physics went NaN and the env was reset).
+    episode_violations [N] (valid where done), nan [N] (1 where the physics went NaN or infinite and the env
+    was reset).
     """
 
     sim: State
@@ -222,7 +223,8 @@ class VecBiLevelEnv:
         else:
             restart = lambda sim: select(done > 0, fresh(), sim)
         # The resets (a select of the whole state, and without the pool a forward pass per env) run only on
-        # the high-level steps where some env is done: for tasks without early termination, one step in 63.
+        # the high-level steps where some env is done: for tasks without early termination, one step in 63
+        # while the envs run in lock-step (an env reset after a NaN runs out of phase from then on).
         sim = jax.lax.cond(jnp.any(done > 0), restart, lambda sim: sim, sim)
         info = {
             "truncation": truncation,

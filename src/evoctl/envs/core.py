@@ -55,8 +55,8 @@ def compute_pd_gains(
     reflected_inertia: np.ndarray, gear: np.ndarray, kp: float = 1.0, dampratio: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Kp and Kd in normalized torque units (SPEC §4). `gear` is the joint torque per unit of normalized
-    action (`ActuatedJoints.torque_scale`): the actuator gear, times the task's ctrl range where its step
-    rescales the action onto it.
+    action (`ActuatedJoints.torque_scale`): the actuator gear, times half the span of the task's
+    ctrl range where its step rescales the action onto it.
 
     The joint feels stiffness g*Kp and damping g*Kd, so critical damping g*Kd = 2*zeta*sqrt(g*Kp*m) gives
     Kd = 2*zeta*sqrt(Kp*m/g).

@@ -1,7 +1,8 @@
 """reacher1d and safety_reacher: a 1-DoF planar arm (SPEC §3, [ours] in detail).
 
 reacher1d: the goal angle is drawn per episode, uniform in [-pi, pi); the start angle is uniform in
-[-0.1, 0.1]. Reward per simulator step: minus the fingertip's distance to the goal point (m).
+[-0.1, 0.1], its velocity in [-0.005, 0.005]. Reward per simulator step: minus the fingertip's distance to
+the goal point (m).
 Observation [7]: cos q, sin q, qdot, cos goal, sin goal, fingertip - goal (x, y).
 
 safety_reacher (the paper's "Safety Critical Reacher"): goal fixed at q = pi/2, start at q = 0. In
