@@ -18,7 +18,7 @@ from evoctl.config import (  # noqa: E402
     to_train_config,
     upgrade_saved_config,
 )
-from evoctl.train import Trainer, _check_same_run, restore_train_state  # noqa: E402
+from evoctl.train import Trainer, _check_same_run, _checked_meta, restore_train_state  # noqa: E402
 
 
 @pytest.mark.parametrize("key", ["normalize_reward", "start_pool"])
@@ -89,3 +89,11 @@ def test_a_format_1_checkpoint_restores_with_the_reward_statistics_from_the_temp
 def test_a_checkpoint_of_a_newer_format_is_refused(tmp_path):
     with pytest.raises(ValueError, match="written by a newer evoctl"):
         restore_train_state(tmp_path, 1, None, {"format": checkpoint.FORMAT + 1})
+    # a resume says so before reading the meta's other keys (a newer one may have renamed them)
+    meta = {"format": checkpoint.FORMAT + 1, "config": to_dict(TrainConfig())}
+    args = ocp.args.Composite(state=ocp.args.StandardSave({"x": np.zeros(2)}), meta=ocp.args.JsonSave(meta))
+    with ocp.CheckpointManager((tmp_path / checkpoint.CHECKPOINT_DIR).resolve()) as manager:
+        manager.save(1, args=args)
+        manager.wait_until_finished()
+    with pytest.raises(SystemExit, match=f"checkpoint 1 of {tmp_path} was written by a newer evoctl"):
+        _checked_meta(TrainConfig(), tmp_path, 1)

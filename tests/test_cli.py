@@ -29,6 +29,12 @@ def test_unknown_command_lists_the_valid_ones():
     helped = evoctl("--help")
     assert helped.returncode == 0 and "usage: evoctl <command>" in helped.stdout
     assert "usage: evoctl envs" in evoctl("envs", "--help").stdout
+    version = evoctl("--version")
+    assert (
+        version.returncode == 0
+        and version.stdout.startswith("evoctl 0.")
+        and "mujoco-mjx 3." in version.stdout
+    )
     extra = evoctl("envs", "--bogus")
     assert extra.returncode == 1 and "evoctl envs: takes no arguments, got: --bogus" in extra.stderr
 
@@ -129,6 +135,7 @@ def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path)
         ([f"resume={tmp_path / 'configs'}"], "configs: not an evoctl run directory (a config.yaml without"),
         ([f"resume={run}", "-m"], "continues one run and cannot be swept"),
         ([f"resume={run}", "seed=3"], "these overrides would be ignored: seed=3"),
+        ([f"resume={run}", f"hydra.run.dir={tmp_path}"], f"hydra.run.dir={tmp_path} would be ignored"),
     ]
     for args, message in cases:
         result = run_python("-c", _LOADED_AFTER, "train", *args)
@@ -151,9 +158,51 @@ def test_a_bad_eval_command_line_is_refused_before_jax_loads(tmp_path):
             ["runs=x", f"out={tmp_path / 'out'}"],
             "eval.log is a directory, where the evaluation writes a file",
         ),
+        (["runs=x", f"out={tmp_path / 'refs.csv' / 'out'}"], "refs.csv is a file, not a directory"),
+        (["runs=x", "out=/proc/evoctl"], "cannot make directories in /proc"),
     ]
     for args, message in cases:
         result = run_python("-c", _LOADED_AFTER, "eval", *args, cwd=tmp_path)
         assert result.returncode == 0, result.stderr[-2000:]
         assert message in result.stderr, (args, result.stderr[-2000:])
         assert "LOADED True []" in result.stdout, (args, result.stdout)
+
+
+def test_command_lines_hydra_would_fail_on_or_misread_are_refused_in_one_line_before_jax_loads(tmp_path):
+    """Forms Hydra takes and then fails on with a traceback (a deleted key, a null group under --cfg, -m with
+    --cfg, interval() without a sampling sweeper, --experimental-rerun, a run directory that cannot be
+    made), or follows to something not asked for (a list of envs trains the last, -p without --cfg trains,
+    an empty range launches nothing and exits 0)."""
+    cases = [
+        (["~seed", "budget.sections=0"], "~seed: every key of evoctl's config is needed"),
+        (["~devices"], "~devices: every key of evoctl's config is needed"),
+        (["env=null", "--cfg", "job"], "env=null: env is needed (it cannot be null)"),
+        (["env=[ant,hopper]"], "to sweep them: evoctl train -m env=ant,hopper"),
+        (["-m", "seed=0,1", "--cfg", "job"], "-m and --cfg cannot be combined"),
+        (["-m", "ppo.learning_rate=interval(0,1)"], "interval() needs a sweeper plugin that samples"),
+        (["--experimental-rerun", "x.pickle"], "--experimental-rerun is not supported"),
+        (["-p", "ppo"], "-p ppo selects what --cfg prints; add --cfg job"),
+        (["-m", "seed=range(0,-3)"], "seed=range(0,-3): sweeps no value, so no job would run"),
+        (["hydra.run.dir=/proc/evoctl/run"], "cannot make directories in /proc"),
+    ]
+    for args, message in cases:
+        result = run_python("-c", _LOADED_AFTER, "train", *args, cwd=tmp_path)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert message in result.stderr and "Traceback" not in result.stderr, (args, result.stderr[-2000:])
+        assert "LOADED True []" in result.stdout, (args, result.stdout)
+    assert not any(tmp_path.iterdir())  # nor a runs/ or multirun/ left behind
+
+
+def test_a_saved_config_is_typed_as_the_command_line_is(tmp_path):
+    """A config.yaml edited by hand (a run killed before its first checkpoint may start over with it): a
+    quoted 'false' is false, not a truthy string, and a bool where a count belongs is refused."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "versions.json").write_text("{}")
+    (run / "config.yaml").write_text("ppo:\n  normalize_obs: 'false'\n")
+    shown = evoctl("train", f"resume={run}", "--cfg", "job", "-p", "ppo.normalize_obs")
+    assert shown.returncode == 0 and shown.stdout.strip() == "False", shown.stderr[-2000:]
+    (run / "config.yaml").write_text("ppo:\n  num_envs: true\n")
+    refused = evoctl("train", f"resume={run}", "--cfg", "job")
+    assert refused.returncode == 1 and "Traceback" not in refused.stderr
+    assert "ppo.num_envs: Value 'True' of type 'bool' could not be converted to Integer" in refused.stderr

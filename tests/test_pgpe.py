@@ -179,6 +179,7 @@ def test_a_generation_of_tied_fitness_leaves_the_search_where_it_was(tied):
     for before, after in zip(
         jax.tree.leaves((moved.center, moved.stdev, moved.opt_state)),
         jax.tree.leaves((state.center, state.stdev, state.opt_state)),
+        strict=True,
     ):
         np.testing.assert_array_equal(after, before)
     # the next informative generation moves it again

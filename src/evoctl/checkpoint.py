@@ -44,6 +44,16 @@ def format_of(meta: dict) -> int:
     return int(meta.get("format", 1))
 
 
+def check_format(meta: dict) -> None:
+    """Raises ValueError if the checkpoint of `meta` was written by a newer evoctl than this one reads."""
+    saved = format_of(meta)
+    if saved > FORMAT:
+        raise ValueError(
+            f"written by a newer evoctl (checkpoint format {saved}; this one reads formats up to {FORMAT}): "
+            "use that evoctl, or a newer one"
+        )
+
+
 def check_run_dir(run_dir: Path, need_checkpoint: bool = True) -> None:
     """Raises ValueError unless `run_dir` is an evoctl run (its saved config) with, if `need_checkpoint`, at
     least one complete checkpoint."""

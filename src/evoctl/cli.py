@@ -27,6 +27,7 @@ commands:
   train -m ... resume=auto  relaunch a sweep (same hydra.sweep.dir): unfinished jobs go on, done ones skip
   eval runs=<dirs> ...   evaluate runs into normalized-score CSVs
   envs                   list the registered environments with their sizes and PD gains
+  --version              evoctl's version and those of jax, mujoco, brax, evojax, hydra, orbax
 """
 
 
@@ -42,6 +43,7 @@ def _train(argv: list[str]) -> None:
 
     from evoctl.config import register_schemas
 
+    _check_command_form(argv)
     _check_top_level_keys(argv)
     _check_group_choices(argv)
     _check_value_types(argv)
@@ -141,6 +143,51 @@ def _save_hydra_files(task_cfg, run_dir: Path) -> None:
         OmegaConf.save(node, out / name)
 
 
+def _check_command_form(argv: list[str]) -> None:
+    """Forms of the command line Hydra would take and then fail on with a traceback, or follow silently to
+    something else than was asked: one line each, saying what works instead."""
+    args = _hydra_args(argv)
+    if args is None:  # Hydra's parser refuses it: its usage message
+        return
+    modes = [name for name, on in (("-m", args.multirun), ("--cfg", args.cfg), ("--info", args.info)) if on]
+    if len(modes) > 1:
+        hint = "; --cfg job shows one job's config: drop -m and give one value per key" if args.cfg else ""
+        both = " and ".join(modes)
+        raise SystemExit(f"evoctl train: {both} cannot be combined (Hydra does one of them){hint}")
+    if args.package and not args.cfg:
+        raise SystemExit(f"evoctl train: -p {args.package} selects what --cfg prints; add --cfg job")
+    if args.experimental_rerun:
+        raise SystemExit(
+            "evoctl train: --experimental-rerun is not supported (evoctl writes a run's .hydra/ itself); "
+            "continue a run with resume=<run_dir>, or train its config again with the overrides in "
+            "<run_dir>/.hydra/overrides.yaml"
+        )
+    choices = group_choices()
+    swept = args.multirun
+    for word in args.overrides:
+        key, _, value = word.partition("=")
+        if key.startswith("~") and not key.lstrip("~").startswith("hydra"):
+            name = key.lstrip("~")
+            raise SystemExit(
+                f"evoctl train: {word}: every key of evoctl's config is needed, so none can be deleted; "
+                f"set it instead ({name}=...; `evoctl train --cfg job` shows the values)"
+            )
+        group = key.lstrip("+")
+        if group in choices and value.strip().startswith("["):
+            listed = value.strip()[1:-1]
+            raise SystemExit(
+                f"evoctl train: {word}: one {group} per run (a list would merge the options, the last one "
+                f"winning); to sweep them: evoctl train -m {group}={listed}"
+            )
+        if swept and re.search(r"(^|[=(,\s])interval\(", value) and not any(
+            w.lstrip("+").startswith("hydra/sweeper=") for w in args.overrides
+        ):
+            raise SystemExit(
+                f"evoctl train: {word}: interval() needs a sweeper plugin that samples (Optuna, Nevergrad: "
+                "hydra/sweeper=...); Hydra's basic sweeper takes lists (a,b), range() and glob()"
+            )
+
+
 def _check_top_level_keys(argv: list[str]) -> None:
     """An override of a key the config does not have (`foo=1`, `+foo=1`, `ppo.lerning_rate=1e-4`): one line
     naming the valid ones (and the nearest). Hydra's own message suggests `+foo=1`, which cannot work
@@ -185,15 +232,14 @@ _PLAIN_CHOICE = re.compile(r"[\w.-]+")
 def _check_group_choices(argv: list[str]) -> None:
     """`env=foo`: one line naming the group's options (and the nearest), where Hydra prints its whole search
     path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) are left to
-    it. `null` is refused too: every group is needed, and Hydra's own refusal is a traceback. The whole
-    command line is left to Hydra when it has a flag other than -m (`--config-dir`, `-cp`, `-cn`, `--help`,
-    `--cfg`...) or extends the search path (`hydra.searchpath`): the options may not all be in conf/. A
-    search path set in a config file or by a plugin is not seen here."""
-    if any(
+    it. `null` is refused too, whatever the flags: every group is needed, and Hydra's own refusal is a
+    traceback. The options are left to Hydra when the command line has a flag other than -m
+    (`--config-dir`, `-cp`, `-cn`, `--help`, `--cfg`...) or extends the search path (`hydra.searchpath`):
+    they may not all be in conf/. A search path set in a config file or by a plugin is not seen here."""
+    elsewhere = any(
         (a.startswith("-") and a not in ("-m", "--multirun")) or a.lstrip("+").startswith("hydra.searchpath")
         for a in argv
-    ):
-        return
+    )
     choices = group_choices()
     for arg in argv:
         key, _, value = arg.partition("=")
@@ -206,7 +252,7 @@ def _check_group_choices(argv: list[str]) -> None:
                     f"evoctl train: {arg}: {group} is needed (it cannot be null); the {group} options: "
                     f"{', '.join(choices[group])}"
                 )
-            if _PLAIN_CHOICE.fullmatch(option) and option not in choices[group]:
+            if not elsewhere and _PLAIN_CHOICE.fullmatch(option) and option not in choices[group]:
                 near = difflib.get_close_matches(option, choices[group], n=1)
                 hint = f" (did you mean {near[0]}?)" if near else ""
                 raise SystemExit(
@@ -245,6 +291,8 @@ def _check_value_types(argv: list[str]) -> None:
             values = list(override.sweep_iterator()) if override.is_sweep_override() else [override.value()]
         except Exception:
             continue
+        if not values:  # range(0,-3): Hydra would launch no job and exit 0
+            raise SystemExit(f"evoctl train: {word}: sweeps no value, so no job would run")
         for value in values:
             if isinstance(value, str) and "${" in value:
                 continue
@@ -320,8 +368,9 @@ def _check_printed_config(argv: list[str]) -> None:
 
 
 def _check_output_dirs(argv: list[str]) -> None:
-    """`hydra.run.dir=` (or with -m `hydra.sweep.dir=`) at a file, or under one: one line, where Hydra's
-    makedirs raises out of its launcher. A value with an interpolation (`${now:...}`) is Hydra's."""
+    """`hydra.run.dir=` (or with -m `hydra.sweep.dir=`) at a file, under one, or where no directory can be
+    made (no permission, a read-only or special file system): one line, where Hydra's makedirs raises out of
+    its launcher. A value with an interpolation (`${now:...}`) is Hydra's."""
     used = "hydra.sweep.dir" if any(a in ("-m", "--multirun") for a in argv) else "hydra.run.dir"
     for arg in argv:
         key, _, value = arg.lstrip("+").partition("=")
@@ -329,10 +378,10 @@ def _check_output_dirs(argv: list[str]) -> None:
             continue
         if len(value) > 1 and value[0] == value[-1] and value[0] in "'\"":
             value = value[1:-1]
-        path = Path(value)
-        blocked = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
-        if blocked is not None:
-            raise SystemExit(f"evoctl train: {arg}: {blocked} is a file, not a directory; choose another dir")
+        from evoctl.rundir import why_not_creatable
+
+        if (why := why_not_creatable(Path(value))) is not None:
+            raise SystemExit(f"evoctl train: {arg}: {why}; choose another dir")
 
 
 def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -> str:
@@ -401,7 +450,7 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         )
     if not resume[-1]:
         raise SystemExit("evoctl train: resume= needs a run directory (or auto)")
-    run_dir = Path(resume[-1]).resolve()
+    run_dir = Path(resume[-1]).expanduser().resolve()
     try:  # no JAX nor Orbax yet: a path that is no run is refused at once
         check_layout(run_dir)
     except ValueError as err:
@@ -415,6 +464,17 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         raise SystemExit(
             f"evoctl train: resume={resume[-1]} continues that run with its saved config; these overrides "
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
+        )
+    elsewhere = [
+        o
+        for o in overrides
+        if o.lstrip("+").startswith("hydra.run.dir=")
+        and Path(o.split("=", 1)[1].strip("'\"")).expanduser().resolve() != run_dir
+    ]
+    if elsewhere:
+        raise SystemExit(
+            f"evoctl train: resume={resume[-1]} trains on in the run's own directory; {elsewhere[-1]} would "
+            "be ignored (to branch a run off, copy its directory and resume the copy)"
         )
     from evoctl.checkpoint import check_run_dir
 
@@ -525,6 +585,20 @@ def _eval(argv: list[str]) -> None:
     run(*prepared)
 
 
+def _version_line() -> str:
+    """evoctl's version, and those of the packages its numbers depend on (a run's versions.json has all)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def of(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    packages = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "evojax", "hydra-core", "orbax-checkpoint")
+    return f"evoctl {of('evoctl')} ({', '.join(f'{name} {of(name)}' for name in packages)})"
+
+
 COMMANDS = {"train": _train, "eval": _eval, "envs": _envs}
 
 
@@ -534,6 +608,9 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(USAGE)  # a command is needed: exit status 1, as for an unknown one
     if argv[0] in ("-h", "--help", "help"):
         print(USAGE)
+        return
+    if argv[0] in ("-V", "--version"):
+        print(_version_line())
         return
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:

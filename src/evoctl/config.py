@@ -243,30 +243,51 @@ def group_keys() -> dict[str, list[str]]:
 
 def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
     """DictConfig (or a plain dict, e.g. a checkpoint's) -> validated frozen TrainConfig."""
-    data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    typed = isinstance(cfg, DictConfig)  # Hydra's composition typed it by the schema
+    data = OmegaConf.to_container(cfg, resolve=True) if typed else dict(cfg)
     data = {k: v for k, v in data.items() if k != "hydra"}
-    kwargs = {}
-    for f in dataclasses.fields(TrainConfig):
-        if f.name not in data:
-            continue
-        value = data[f.name]
-        cls = typing.get_type_hints(TrainConfig)[f.name]
-        if dataclasses.is_dataclass(cls):
-            if not isinstance(value, dict):
-                raise ValueError(f"{f.name} must be a group of keys, got {value!r}")
-            known = {field.name for field in dataclasses.fields(cls)}
-            unknown_keys = sorted(set(value) - known)
-            if unknown_keys:
-                raise ValueError(
-                    f"unknown config key(s) {', '.join(f'{f.name}.{k}' for k in unknown_keys)}; "
-                    f"{f.name} has: {', '.join(sorted(known))}"
-                )
-            value = cls(**value)
-        kwargs[f.name] = value
     unknown = set(data) - set(top_level_keys())
     if unknown:
         raise ValueError(f"unknown config keys {sorted(unknown)}; valid: {', '.join(top_level_keys())}")
+    hints = typing.get_type_hints(TrainConfig)
+    for name, value in data.items():
+        cls = hints[name]
+        if not dataclasses.is_dataclass(cls):
+            continue
+        if not isinstance(value, dict):
+            raise ValueError(f"{name} must be a group of keys, got {value!r}")
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown_keys = sorted(set(value) - known)
+        if unknown_keys:
+            raise ValueError(
+                f"unknown config key(s) {', '.join(f'{name}.{k}' for k in unknown_keys)}; "
+                f"{name} has: {', '.join(sorted(known))}"
+            )
+    if not typed:
+        data = _typed_by_schema(data)
+    kwargs = {}
+    for name, value in data.items():
+        cls = hints[name]
+        kwargs[name] = cls(**value) if dataclasses.is_dataclass(cls) else value
     return TrainConfig(**kwargs)
+
+
+def _typed_by_schema(data: dict) -> dict:
+    """A plain dict (a saved config.yaml, a checkpoint's meta) typed as the command line's values are: a
+    hand-edited `normalize_obs: 'false'` is False (a str would be truthy), `num_envs: true` refused. Only the
+    keys `data` has: the rest keep the dataclasses' defaults."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(TrainSchema), data)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None)
+        raise ValueError(f"{key + ': ' if key else ''}{str(err).splitlines()[0]}") from None
+    typed = OmegaConf.to_container(merged)
+    return {
+        name: {k: typed[name][k] for k in value} if isinstance(value, dict) else typed[name]
+        for name, value in data.items()
+    }
 
 
 # Keys added to the config after runs had been saved, with the value that reproduces those runs: a saved

@@ -13,7 +13,7 @@ import pandas as pd
 
 from evoctl import scores
 from evoctl.config import check_seed
-from evoctl.rundir import CHECKPOINT_DIR, CONFIG_FILE, VERSIONS_FILE, is_run_dir
+from evoctl.rundir import CHECKPOINT_DIR, CONFIG_FILE, VERSIONS_FILE, is_run_dir, why_not_creatable
 
 VALID_ARGS = ("runs", "episodes", "out", "seed", "checkpoint", "reference", "overwrite")
 USAGE = """usage: evoctl eval runs=<dirs or globs>[,...] [episodes=128] [out=eval] [seed=0]
@@ -159,6 +159,8 @@ def find_runs(patterns: Sequence[str]) -> tuple[list[Path], list[str]]:
 def check_out(args: EvalArgs) -> None:
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"out={args.out}: exists and is not a directory")
+    if (why := why_not_creatable(args.out)) is not None:
+        raise UsageError(f"out={args.out}: {why}; choose another out=")
     if is_run_dir(args.out):
         raise UsageError(
             f"out={args.out} is a training run's directory (its own curves.png and files would be mixed with "

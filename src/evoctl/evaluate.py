@@ -171,6 +171,10 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
             f"{_other_checkpoint_hint(run_dir, step, chosen)}"
         ) from err
     try:
+        checkpoint.check_format(meta)
+    except ValueError as err:
+        raise RunError(f"checkpoint {step} was {err}") from None
+    try:
         cfg = to_train_config(upgrade_saved_config(meta["config"]))
         _, template = evaluation_trainer(cfg)
     except Exception as err:

@@ -3,12 +3,30 @@ is no run at once, not after the seconds their imports take."""
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_DIR = "checkpoints"
 VERSIONS_FILE = "versions.json"  # written by `evoctl train` at its start (train.record_environment)
 SUMMARY_FILE = "summary.json"  # written when it has finished
+
+
+def why_not_creatable(path: Path) -> str | None:
+    """Why the directory `path` can be neither used nor made (a file in its place or above it, no permission,
+    a read-only or special file system), or None. Tried by making and removing a directory in the nearest
+    one that exists, as makedirs will need."""
+    path = Path(path).expanduser().absolute()
+    blocked = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+    if blocked is not None:
+        return f"{blocked} is a file, not a directory"
+    parent = next(p for p in (path, *path.parents) if p.exists())
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".evoctl-", dir=parent))
+    except OSError as err:
+        return f"cannot make directories in {parent} ({err.strerror})"
+    return None
 
 
 def is_run_dir(path: Path) -> bool:

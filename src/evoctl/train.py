@@ -420,13 +420,8 @@ def restore_train_state(
     template; its run had them off (config.ADDED_KEYS)."""
     if meta is None:
         _, meta = checkpoint.restore(run_dir, step)
-    saved_format = checkpoint.format_of(meta)
-    if saved_format > checkpoint.FORMAT:
-        raise ValueError(
-            f"written by a newer evoctl (checkpoint format {saved_format}; this one reads formats up to "
-            f"{checkpoint.FORMAT})"
-        )
-    if saved_format >= 2:
+    checkpoint.check_format(meta)
+    if checkpoint.format_of(meta) >= 2:
         return checkpoint.restore(run_dir, step, template)
     ppo = template.ppo
     legacy = template.replace(ppo=ppo.replace(return_normalizer=None, return_trace=None))
@@ -514,6 +509,10 @@ def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
     None for step 0 (no checkpoint yet) or a meta that does not read."""
     meta = _checkpoint_meta(run_dir, step) if step else None
     if meta is not None:
+        try:
+            checkpoint.check_format(meta)
+        except ValueError as err:
+            raise SystemExit(f"evoctl train: checkpoint {step} of {run_dir} was {err}") from None
         _check_checkpoint_config(saved, meta, run_dir, step)
     return meta
 
