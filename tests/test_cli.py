@@ -184,6 +184,9 @@ def test_command_lines_hydra_would_fail_on_or_misread_are_refused_in_one_line_be
         (["-p", "ppo"], "-p ppo selects what --cfg prints; add --cfg job"),
         (["-m", "seed=range(0,-3)"], "seed=range(0,-3): sweeps no value, so no job would run"),
         (["hydra.run.dir=/proc/evoctl/run"], "cannot make directories in /proc"),
+        (["ppo.learning_rate.x=1"], "ppo.learning_rate is a value, not a group of keys"),
+        (["env=foo", "--cfg", "job"], "no env 'foo'; the env options: ant,"),  # Hydra's search path block
+        (["env=foo", "--help"], "no env 'foo'; the env options: ant,"),  # a traceback of Hydra's
     ]
     for args, message in cases:
         result = run_python("-c", _LOADED_AFTER, "train", *args, cwd=tmp_path)

@@ -363,10 +363,12 @@ def test_checkpoint_scores_every_run_at_that_step_and_skips_the_runs_without_it(
     assert json.loads((out / "eval.json").read_text())["args"]["checkpoint"] == 1
     at_end = pd.read_csv(root / "out_a" / "episodes.csv")  # checkpoint 2: other policies, other returns
     assert not np.array_equal(episodes.sort_values(["run_dir", "episode"])["return"], at_end["return"])
-    none = evoctl("eval", f"runs={sweep}", "checkpoint=3", f"out={root / 'out_none'}", cwd=root)
+    none = evoctl("eval", f"runs={sweep}", "checkpoint=3", f"out={out}", "overwrite=true", cwd=root)
     assert none.returncode != 0 and "Traceback" not in none.stderr
     assert f"{sweep / PD_RUN}: no complete checkpoint 3 (checkpoint=): it has 1, 2" in none.stderr
     assert "none of the 3 run(s) could be evaluated" in none.stderr
+    assert f"({out} keeps an earlier evaluation's episodes.csv, summary.csv," in none.stderr
+    pd.testing.assert_frame_equal(pd.read_csv(out / "episodes.csv"), episodes)  # nothing replaced them
     # a damaged checkpoint asked for by checkpoint=: the hint is another checkpoint=, not moving it aside
     corrupt = root / "broken" / "corrupt-pd"
     with pytest.raises(RunError, match="is partial or corrupt") as raised:
@@ -636,3 +638,11 @@ def test_a_damaged_metrics_csv_costs_only_its_own_curve(tmp_path, caplog):
     assert "headless/metrics.csv: no training curve (ValueError: no column phase, section" in caplog.text
     assert "gone/metrics.csv: no training curve" in caplog.text
     assert scores.compute_learning_curves(got)["n_runs"].tolist() == [2, 1]
+
+
+def test_a_run_whose_checkpoints_is_a_file_is_named_as_such(tmp_path):
+    (tmp_path / "config.yaml").write_text("seed: 0\n")
+    (tmp_path / "versions.json").write_text("{}")
+    (tmp_path / "checkpoints").write_text("not a directory")
+    with pytest.raises(RunError, match="checkpoints is not a directory: a run keeps its checkpoints there"):
+        restore_run(tmp_path)

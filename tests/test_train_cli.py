@@ -124,7 +124,7 @@ def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message
         ),
         (  # Orbax would list it as no checkpoint, train a section and fail at its save
             {"config.yaml": "seed: 0\n", "versions.json": "{}", "checkpoints": "a file"},
-            "checkpoints is not a directory (move it aside to train in ",
+            "checkpoints is not a directory: a run keeps its checkpoints there (move it aside)",
         ),
         (  # a finished run whose checkpoints were left behind (gpu_results.sh's results.tgz)
             {"config.yaml": "seed: 0\n", "versions.json": "{}", "summary.json": "{}"},

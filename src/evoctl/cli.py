@@ -179,8 +179,10 @@ def _check_command_form(argv: list[str]) -> None:
                 f"evoctl train: {word}: one {group} per run (a list would merge the options, the last one "
                 f"winning); to sweep them: evoctl train -m {group}={listed}"
             )
-        if swept and re.search(r"(^|[=(,\s])interval\(", value) and not any(
-            w.lstrip("+").startswith("hydra/sweeper=") for w in args.overrides
+        if (
+            swept
+            and re.search(r"(^|[=(,\s])interval\(", value)
+            and not any(w.lstrip("+").startswith("hydra/sweeper=") for w in args.overrides)
         ):
             raise SystemExit(
                 f"evoctl train: {word}: interval() needs a sweeper plugin that samples (Optuna, Nevergrad: "
@@ -206,6 +208,8 @@ def _check_top_level_keys(argv: list[str]) -> None:
             known, name, prefix, where = valid, top, "", "the config's keys"
         elif rest and top in groups:
             known, name, prefix, where = groups[top], rest.split(".", 1)[0], f"{top}.", f"{top} has"
+            if "." in rest and name in known:
+                raise SystemExit(f"evoctl train: {arg}: {top}.{name} is a value, not a group of keys")
         elif rest:
             raise SystemExit(f"evoctl train: {arg}: {top} is a value, not a group of keys")
         else:
@@ -233,12 +237,14 @@ def _check_group_choices(argv: list[str]) -> None:
     """`env=foo`: one line naming the group's options (and the nearest), where Hydra prints its whole search
     path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) are left to
     it. `null` is refused too, whatever the flags: every group is needed, and Hydra's own refusal is a
-    traceback. The options are left to Hydra when the command line has a flag other than -m
-    (`--config-dir`, `-cp`, `-cn`, `--help`, `--cfg`...) or extends the search path (`hydra.searchpath`):
-    they may not all be in conf/. A search path set in a config file or by a plugin is not seen here."""
-    elsewhere = any(
-        (a.startswith("-") and a not in ("-m", "--multirun")) or a.lstrip("+").startswith("hydra.searchpath")
-        for a in argv
+    traceback. The options are left to Hydra when the command line names other configs (`--config-dir`,
+    `-cp`, `-cn`), extends the search path (`hydra.searchpath`) or does not parse: they may
+    not all be in conf/. A search path set in a config file or by a plugin is not seen here."""
+    args = _hydra_args(argv)
+    elsewhere = (
+        args is None
+        or bool(args.config_path or args.config_dir or args.config_name)
+        or any(a.lstrip("+").startswith("hydra.searchpath") for a in argv)
     )
     choices = group_choices()
     for arg in argv:
@@ -571,7 +577,7 @@ def _envs(argv: list[str]) -> None:
             " ".join(f"{k:.3g}" for k in kd),
             REGISTRY[name].description,
         )
-    Console(width=200).print(table)
+    Console(width=None if sys.stdout.isatty() else 200).print(table)  # a pipe or file: no wrapping
 
 
 def _eval(argv: list[str]) -> None:

@@ -153,6 +153,10 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
     """Checkpoint `step` of `run_dir` (None: its latest complete one): config from its meta, state from its
     template. Raises RunError saying what is wrong (no such checkpoint, unreadable, incompatible config)."""
     try:
+        checkpoint.check_checkpoint_dir(run_dir)
+    except ValueError as err:
+        raise RunError(str(err)) from None
+    try:
         steps = checkpoint.complete_steps(run_dir)
     except Exception as err:
         raise RunError(f"cannot list its checkpoints ({brief_error(err)})") from err
@@ -673,7 +677,9 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
             )
         episodes, env_cfgs, skipped, variants = evaluate_runs(run_dirs, args, progress)
         if episodes.empty:
-            raise SystemExit(f"evoctl eval: none of the {len(run_dirs)} run(s) could be evaluated")
+            kept = [name for name in OUTPUT_FILES if (args.out / name).exists()]
+            earlier = f" ({args.out} keeps an earlier evaluation's {', '.join(kept)})" if kept else ""
+            raise SystemExit(f"evoctl eval: none of the {len(run_dirs)} run(s) could be evaluated{earlier}")
         method_returns = scores.compute_method_returns(episodes)
         if fixed is None:
             random = random_references(env_cfgs, args, progress)

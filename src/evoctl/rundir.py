@@ -41,7 +41,7 @@ def check_checkpoint_dir(run_dir: Path) -> None:
     and fail at the first save, a section later."""
     path = Path(run_dir) / CHECKPOINT_DIR
     if path.exists() and not path.is_dir():
-        raise ValueError(f"{path} is not a directory (move it aside to train in {run_dir})")
+        raise ValueError(f"{path} is not a directory: a run keeps its checkpoints there (move it aside)")
 
 
 def check_layout(run_dir: Path) -> None:
