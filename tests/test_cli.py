@@ -59,6 +59,9 @@ def test_train_prints_the_composed_config():
     assert login.returncode == 0 and "devices: 4" in login.stdout
     hydra = evoctl("train", "ppo.learning_rate=-1", "--cfg", "hydra")  # Hydra's config, not the job's
     assert hydra.returncode == 0 and "job_logging" in hydra.stdout
+    # forms near the ones refused in one line (a list of envs, a key of a value), which Hydra reads right
+    near = evoctl("train", "env=[ant]", "ppo.hidden_sizes.0=128", "--cfg", "job", "-p", "ppo.hidden_sizes")
+    assert near.returncode == 0 and near.stdout.split()[-4:] == ["-", "128", "-", "256"], near.stderr
 
 
 def test_a_group_option_from_an_added_search_path_is_not_refused(tmp_path):
@@ -209,3 +212,6 @@ def test_a_saved_config_is_typed_as_the_command_line_is(tmp_path):
     refused = evoctl("train", f"resume={run}", "--cfg", "job")
     assert refused.returncode == 1 and "Traceback" not in refused.stderr
     assert "ppo.num_envs: Value 'True' of type 'bool' could not be converted to Integer" in refused.stderr
+    (run / "config.yaml").write_text("seed: '???'\n")  # OmegaConf's mark of a missing value
+    missing = evoctl("train", f"resume={run}", "--cfg", "job")
+    assert missing.returncode == 1 and "seed: a missing value (???)" in missing.stderr

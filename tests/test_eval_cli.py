@@ -252,7 +252,9 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
         "eval", f"runs={pd_run}", f"out={pd_run / 'config.yaml' / 'x'}", cwd=root, timeout=120
     )
     assert under_file.returncode != 0 and "Traceback" not in under_file.stderr
-    assert f"out={pd_run / 'config.yaml' / 'x'}: cannot create it (Not a directory)" in under_file.stderr
+    assert f"out={pd_run / 'config.yaml' / 'x'}: {pd_run / 'config.yaml'} is a file, not a directory" in (
+        under_file.stderr
+    )
 
     replaced = evoctl(
         "eval", f"runs={pd_run}", f"episodes={EPISODES}", f"out={out}", "overwrite=true", cwd=root

@@ -147,7 +147,7 @@ def _check_command_form(argv: list[str]) -> None:
     """Forms of the command line Hydra would take and then fail on with a traceback, or follow silently to
     something else than was asked: one line each, saying what works instead."""
     args = _hydra_args(argv)
-    if args is None:  # Hydra's parser refuses it: its usage message
+    if args is None or args.help or args.hydra_help:  # Hydra's usage message, or its help (which wins)
         return
     modes = [name for name, on in (("-m", args.multirun), ("--cfg", args.cfg), ("--info", args.info)) if on]
     if len(modes) > 1:
@@ -163,7 +163,9 @@ def _check_command_form(argv: list[str]) -> None:
             "<run_dir>/.hydra/overrides.yaml"
         )
     choices = group_choices()
-    swept = args.multirun
+    # interval() samples: a sweeper plugin's, chosen here or in another config
+    sampler = args.config_path or args.config_dir or args.config_name
+    sampler = sampler or any(w.lstrip("+").startswith("hydra/sweeper") for w in args.overrides)
     for word in args.overrides:
         key, _, value = word.partition("=")
         if key.startswith("~") and not key.lstrip("~").startswith("hydra"):
@@ -173,17 +175,16 @@ def _check_command_form(argv: list[str]) -> None:
                 f"set it instead ({name}=...; `evoctl train --cfg job` shows the values)"
             )
         group = key.lstrip("+")
-        if group in choices and value.strip().startswith("["):
-            listed = value.strip()[1:-1]
+        listed = [o.strip() for o in value.strip()[1:-1].split(",") if o.strip()]
+        if group in choices and value.strip().startswith("[") and len(listed) != 1:  # [ant] is ant
+            if not listed:
+                options = ", ".join(choices[group])
+                raise SystemExit(f"evoctl train: {word}: {group} is needed; the {group} options: {options}")
             raise SystemExit(
                 f"evoctl train: {word}: one {group} per run (a list would merge the options, the last one "
-                f"winning); to sweep them: evoctl train -m {group}={listed}"
+                f"winning); to sweep them: evoctl train -m {group}={','.join(listed)}"
             )
-        if (
-            swept
-            and re.search(r"(^|[=(,\s])interval\(", value)
-            and not any(w.lstrip("+").startswith("hydra/sweeper=") for w in args.overrides)
-        ):
+        if args.multirun and not sampler and re.search(r"(^|[=(,\s])interval\(", value):
             raise SystemExit(
                 f"evoctl train: {word}: interval() needs a sweeper plugin that samples (Optuna, Nevergrad: "
                 "hydra/sweeper=...); Hydra's basic sweeper takes lists (a,b), range() and glob()"
@@ -208,7 +209,8 @@ def _check_top_level_keys(argv: list[str]) -> None:
             known, name, prefix, where = valid, top, "", "the config's keys"
         elif rest and top in groups:
             known, name, prefix, where = groups[top], rest.split(".", 1)[0], f"{top}.", f"{top} has"
-            if "." in rest and name in known:
+            after = rest.split(".")[1:]
+            if after and name in known and not after[0].isdigit():  # ppo.hidden_sizes.0=128: an item
                 raise SystemExit(f"evoctl train: {arg}: {top}.{name} is a value, not a group of keys")
         elif rest:
             raise SystemExit(f"evoctl train: {arg}: {top} is a value, not a group of keys")
@@ -238,14 +240,15 @@ def _check_group_choices(argv: list[str]) -> None:
     path. Sweep values (`env=ant,foo`) are checked one by one; Hydra's functions (`glob(...)`) are left to
     it. `null` is refused too, whatever the flags: every group is needed, and Hydra's own refusal is a
     traceback. The options are left to Hydra when the command line names other configs (`--config-dir`,
-    `-cp`, `-cn`), extends the search path (`hydra.searchpath`) or does not parse: they may
-    not all be in conf/. A search path set in a config file or by a plugin is not seen here."""
+    `-cp`, `-cn`), extends the search path (`hydra.searchpath`) or, where Hydra's parser refuses it, has a
+    flag other than -m: they may not all be in conf/. A search path set in a config file or by a plugin is
+    not seen here."""
     args = _hydra_args(argv)
-    elsewhere = (
-        args is None
-        or bool(args.config_path or args.config_dir or args.config_name)
-        or any(a.lstrip("+").startswith("hydra.searchpath") for a in argv)
-    )
+    if args is None:  # Hydra's parser refuses it (overrides on both sides of -m): only -m is known to be safe
+        elsewhere = any(a.startswith("-") and a not in ("-m", "--multirun") for a in argv)
+    else:
+        elsewhere = bool(args.config_path or args.config_dir or args.config_name)
+    elsewhere = elsewhere or any(a.lstrip("+").startswith("hydra.searchpath") for a in argv)
     choices = group_choices()
     for arg in argv:
         key, _, value = arg.partition("=")
@@ -377,7 +380,10 @@ def _check_output_dirs(argv: list[str]) -> None:
     """`hydra.run.dir=` (or with -m `hydra.sweep.dir=`) at a file, under one, or where no directory can be
     made (no permission, a read-only or special file system): one line, where Hydra's makedirs raises out of
     its launcher. A value with an interpolation (`${now:...}`) is Hydra's."""
-    used = "hydra.sweep.dir" if any(a in ("-m", "--multirun") for a in argv) else "hydra.run.dir"
+    args = _hydra_args(argv)
+    if args is None or args.help or args.hydra_help or args.cfg or args.info or args.shell_completion:
+        return  # Hydra's refusal, or a mode that makes no directory
+    used = "hydra.sweep.dir" if args.multirun else "hydra.run.dir"
     for arg in argv:
         key, _, value = arg.lstrip("+").partition("=")
         if key != used or not value or "${" in value:
@@ -472,10 +478,7 @@ def _resume_overrides(argv: list[str]) -> list[str]:
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
     elsewhere = [
-        o
-        for o in overrides
-        if o.lstrip("+").startswith("hydra.run.dir=")
-        and Path(o.split("=", 1)[1].strip("'\"")).expanduser().resolve() != run_dir
+        o for o in overrides if o.lstrip("+").startswith("hydra.run.dir=") and _override_path(o) != run_dir
     ]
     if elsewhere:
         raise SystemExit(
@@ -498,6 +501,18 @@ def _resume_overrides(argv: list[str]) -> list[str]:
         )
     quoted = _hydra_quoted(str(run_dir))  # a sweep job's directory holds "=" (its overrides)
     return _with_overrides(argv, ("resume=",), [f"resume={quoted}", f"hydra.run.dir={quoted}"])
+
+
+def _override_path(override: str) -> Path | None:
+    """The resolved path an override such as `hydra.run.dir='a b'` gives, as Hydra's grammar reads its
+    value (quotes, escapes); None where it does not parse or interpolates."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        value = OverridesParser.create().parse_override(override).value()
+    except Exception:
+        return None
+    return None if not isinstance(value, str) or "${" in value else Path(value).resolve()
 
 
 def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | None) -> None:

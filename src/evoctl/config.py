@@ -278,6 +278,9 @@ def _typed_by_schema(data: dict) -> dict:
     keys `data` has: the rest keep the dataclasses' defaults."""
     from omegaconf.errors import OmegaConfBaseException
 
+    missing = [key for key, value in flat_keys(data).items() if value == "???"]
+    if missing:  # the merge would keep the schema's default in their place
+        raise ValueError(f"{', '.join(missing)}: a missing value (???)")
     try:
         merged = OmegaConf.merge(OmegaConf.structured(TrainSchema), data)
     except OmegaConfBaseException as err:

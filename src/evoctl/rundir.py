@@ -15,17 +15,24 @@ SUMMARY_FILE = "summary.json"  # written when it has finished
 
 def why_not_creatable(path: Path) -> str | None:
     """Why the directory `path` can be neither used nor made (a file in its place or above it, no permission,
-    a read-only or special file system), or None. Tried by making and removing a directory in the nearest
-    one that exists, as makedirs will need."""
-    path = Path(path).expanduser().absolute()
-    blocked = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
-    if blocked is not None:
-        return f"{blocked} is a file, not a directory"
-    parent = next(p for p in (path, *path.parents) if p.exists())
-    try:
-        os.rmdir(tempfile.mkdtemp(prefix=".evoctl-", dir=parent))
-    except OSError as err:
-        return f"cannot make directories in {parent} ({err.strerror})"
+    a read-only or special file system, a broken link), or None. Tried by making and removing a directory in
+    the nearest one that exists, as makedirs will need. `~` is not expanded: Hydra does not expand it."""
+    path = Path(path).absolute()
+    for p in (path, *path.parents):  # from the leaf up: the deepest part that is there decides
+        try:
+            if p.is_symlink() and not p.exists():
+                return f"{p} is a broken symbolic link"
+            if not p.exists():
+                continue
+        except OSError as err:  # a parent this user cannot enter
+            return f"cannot reach {p} ({err.strerror})"
+        if not p.is_dir():
+            return f"{p} is a file, not a directory"
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".evoctl-", dir=p))
+        except OSError as err:
+            return f"cannot make directories in {p} ({err.strerror})"
+        return None
     return None
 
 

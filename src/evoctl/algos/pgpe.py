@@ -6,7 +6,8 @@ cannot be the body of a `lax.scan` over generations. This module carries the sam
 `PGPEState` and calls evojax's own jitted functions (`ask_func`, `process_scores`,
 `compute_reinforce_update`, `update_stdev`, and the `jax.example_libraries.optimizers` / evojax `clipup`
 triples). Only the glue evojax keeps inside `__init__` and its methods is rewritten here; `ask`/`tell`
-reproduce the evojax object's populations and centre to the last ulp.
+reproduce the evojax object's populations and centre to the last ulp, but for one departure: a generation
+whose fitness is all one value leaves the search where it was (`tell`).
 
 Fitness is *maximised* (higher is better), as in evojax. The sign flip lives in one place: `_update_center`.
 """
