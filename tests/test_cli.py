@@ -117,6 +117,10 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
         assert "evoctl train: invalid config: " in result.stderr, (bad, result.stderr[-2000:])
         assert "LOADED True []" in result.stdout, (bad, result.stdout)
     assert not (tmp_path / "run").exists()
+    # in Hydra's default runs/<name>: neither is left behind (runs/ was not there before)
+    default = evoctl("train", "ppo.learning_rate=-1", cwd=tmp_path)
+    assert default.returncode == 1 and "invalid config" in default.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path):

@@ -417,6 +417,8 @@ def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -
 
 
 _STARTED = time.time()
+_CWD_AT_START = Path.cwd()
+_ENTRIES_AT_START = set(os.listdir(_CWD_AT_START))  # what a refused job's empty `runs/` was not
 
 
 def _discard_unused_run_dir() -> None:
@@ -429,8 +431,18 @@ def _discard_unused_run_dir() -> None:
     if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= {HYDRA_FILES_DIR, "train.log"}:
         return
     files = [p for p in run_dir.rglob("*") if p.is_file()]
-    if all(p.stat().st_mtime >= _STARTED for p in files):  # all of it this process's
-        shutil.rmtree(run_dir, ignore_errors=True)
+    if not all(p.stat().st_mtime >= _STARTED for p in files):  # not all of it this process's
+        return
+    shutil.rmtree(run_dir, ignore_errors=True)
+    # and the folders Hydra made for it (`runs/`), if they are empty and were not there when it started
+    for parent in run_dir.resolve().parents:
+        try:
+            top = parent.relative_to(_CWD_AT_START.resolve()).parts[:1]
+        except ValueError:
+            return
+        if not top or top[0] in _ENTRIES_AT_START or any(parent.iterdir()):
+            return
+        parent.rmdir()
 
 
 CACHE_ENV = "EVOCTL_COMPILATION_CACHE"
