@@ -417,8 +417,18 @@ def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -
 
 
 _STARTED = time.time()
-_CWD_AT_START = Path.cwd()
-_ENTRIES_AT_START = set(os.listdir(_CWD_AT_START))  # what a refused job's empty `runs/` was not
+
+
+def _cwd_entries() -> tuple[Path | None, set[str]]:
+    """The working directory and its entries as this process found them (None, {} where it is gone)."""
+    try:
+        cwd = Path.cwd()
+        return cwd, set(os.listdir(cwd))
+    except OSError:
+        return None, set()
+
+
+_CWD_AT_START, _ENTRIES_AT_START = _cwd_entries()  # what a refused job's empty `runs/` was not
 
 
 def _discard_unused_run_dir() -> None:
@@ -438,7 +448,7 @@ def _discard_unused_run_dir() -> None:
     for parent in run_dir.resolve().parents:
         try:
             top = parent.relative_to(_CWD_AT_START.resolve()).parts[:1]
-        except ValueError:
+        except (AttributeError, ValueError):  # no working directory at the start, or outside it
             return
         if not top or top[0] in _ENTRIES_AT_START or any(parent.iterdir()):
             return
