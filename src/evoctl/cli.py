@@ -175,15 +175,16 @@ def _check_command_form(argv: list[str]) -> None:
                 f"set it instead ({name}=...; `evoctl train --cfg job` shows the values)"
             )
         group = key.lstrip("+")
-        listed = [o.strip() for o in value.strip()[1:-1].split(",") if o.strip()]
-        if group in choices and value.strip().startswith("[") and len(listed) != 1:  # [ant] is ant
+        if group in choices and value.strip().startswith("["):
+            listed = [o.strip() for o in value.strip()[1:-1].split(",") if o.strip()]
             if not listed:
                 options = ", ".join(choices[group])
                 raise SystemExit(f"evoctl train: {word}: {group} is needed; the {group} options: {options}")
-            raise SystemExit(
-                f"evoctl train: {word}: one {group} per run (a list would merge the options, the last one "
-                f"winning); to sweep them: evoctl train -m {group}={','.join(listed)}"
-            )
+            if len(listed) > 1:  # [ant] is ant
+                raise SystemExit(
+                    f"evoctl train: {word}: one {group} per run (a list would merge the options, the last "
+                    f"one winning); to sweep them: evoctl train -m {group}={','.join(listed)}"
+                )
         if args.multirun and not sampler and re.search(r"(^|[=(,\s])interval\(", value):
             raise SystemExit(
                 f"evoctl train: {word}: interval() needs a sweeper plugin that samples (Optuna, Nevergrad: "
@@ -384,14 +385,11 @@ def _check_output_dirs(argv: list[str]) -> None:
     if args is None or args.help or args.hydra_help or args.cfg or args.info or args.shell_completion:
         return  # Hydra's refusal, or a mode that makes no directory
     used = "hydra.sweep.dir" if args.multirun else "hydra.run.dir"
-    for arg in argv:
-        key, _, value = arg.lstrip("+").partition("=")
-        if key != used or not value or "${" in value:
-            continue
-        if len(value) > 1 and value[0] == value[-1] and value[0] in "'\"":
-            value = value[1:-1]
-        from evoctl.rundir import why_not_creatable
+    from evoctl.rundir import why_not_creatable
 
+    for arg in argv:
+        if arg.lstrip("+").partition("=")[0] != used or (value := _override_value(arg)) is None:
+            continue
         if (why := why_not_creatable(Path(value))) is not None:
             raise SystemExit(f"evoctl train: {arg}: {why}; choose another dir")
 
@@ -500,7 +498,10 @@ def _resume_overrides(argv: list[str]) -> list[str]:
             f"would be ignored: {' '.join(ignored)} (only devices=, hydra.* and Hydra's flags may be given)"
         )
     elsewhere = [
-        o for o in overrides if o.lstrip("+").startswith("hydra.run.dir=") and _override_path(o) != run_dir
+        o
+        for o in overrides
+        if o.lstrip("+").startswith("hydra.run.dir=")
+        and ((value := _override_value(o)) is None or Path(value).resolve() != run_dir)
     ]
     if elsewhere:
         raise SystemExit(
@@ -525,16 +526,16 @@ def _resume_overrides(argv: list[str]) -> list[str]:
     return _with_overrides(argv, ("resume=",), [f"resume={quoted}", f"hydra.run.dir={quoted}"])
 
 
-def _override_path(override: str) -> Path | None:
-    """The resolved path an override such as `hydra.run.dir='a b'` gives, as Hydra's grammar reads its
-    value (quotes, escapes); None where it does not parse or interpolates."""
+def _override_value(override: str) -> str | None:
+    """The string an override such as `hydra.run.dir='a b'` sets, as Hydra's grammar reads its value
+    (quotes, escapes); None where it does not parse, is empty or not a string, or interpolates."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     try:
         value = OverridesParser.create().parse_override(override).value()
     except Exception:
         return None
-    return None if not isinstance(value, str) or "${" in value else Path(value).resolve()
+    return value if isinstance(value, str) and value and "${" not in value else None
 
 
 def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | None) -> None:

@@ -189,13 +189,8 @@ def tell(
     # would move it in a random direction (evojax does): such a generation leaves centre, stdev and the
     # optimizer's moments as they were, and counts as run.
     informative = jnp.max(fitness) > jnp.min(fitness)
-    keep = lambda new, old: jnp.where(informative, new, old)
-    state = state.replace(
-        center=keep(updated.center, state.center),
-        stdev=keep(updated.stdev, state.stdev),
-        opt_state=jax.tree.map(keep, updated.opt_state, state.opt_state),
-        generation=state.generation + 1,
-    )
+    state = jax.tree.map(lambda new, old: jnp.where(informative, new, old), updated, state)
+    state = state.replace(generation=state.generation + 1)
     metrics = {
         "train/pgpe/mean_fitness": jnp.mean(fitness),
         "train/pgpe/max_fitness": jnp.max(fitness),
