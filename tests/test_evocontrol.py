@@ -89,6 +89,17 @@ def test_each_anneal_preset_gives_its_schedule(preset, expected):
     assert [pd.alpha(p) for p in (0.0, 0.5, 1.0)] == [1.0] * 3  # a baseline runs its PD alone
 
 
+def test_the_step_schedule_lands_on_its_plateaus_at_every_section():
+    """alpha(k / K) of `step` is 1 − floor(k·steps / K) / steps exactly: in floats, (k / K)·steps can fall
+    just below a whole number (k = 15, K = steps = 22), which missed a plateau for one section."""
+    for sections in range(1, 33):
+        for steps in range(1, 33):
+            anneal = AnnealConfig(schedule="step", steps=steps)
+            got = [anneal.alpha(k / sections) for k in range(sections + 1)]
+            want = [1.0 - (k * steps // sections) / steps for k in range(sections + 1)]
+            assert got == want, (sections, steps)
+
+
 def test_pgpe_improves_the_low_level_fitness(evocontrol_run):
     _, _, _, rows = evocontrol_run
     fitness = [

@@ -86,8 +86,8 @@ class AnnealConfig:
                 return 1.0 - p
             case "cosine":
                 return 0.5 * (1.0 + math.cos(math.pi * p))
-            case "step":
-                return 1.0 - math.floor(p * self.steps) / self.steps
+            case "step":  # the nudge: (15 / 22) * 22 is 14.999…, whose floor would miss its plateau
+                return 1.0 - math.floor(p * self.steps + 1e-9) / self.steps
             case "none":
                 return 0.0
             case _:
