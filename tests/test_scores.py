@@ -43,15 +43,13 @@ def episodes():
     return make_episodes(runs)
 
 
-def test_ci_is_the_normal_approximation_and_contains_the_mean():
+def test_ci_is_students_t_and_contains_the_mean():
     x = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
     mean, low, high = scores.compute_ci(x)
-    half = 1.959963984540054 * np.std(x, ddof=1) / np.sqrt(5)
+    half = scipy.stats.t.ppf(0.975, 4) * np.std(x, ddof=1) / np.sqrt(5)  # 2.78, not the normal's 1.96
     assert mean == pytest.approx(6.2)
     assert (low, high) == pytest.approx((6.2 - half, 6.2 + half))
     assert low < mean < high
-    t_half = scipy.stats.t.ppf(0.975, 4) * np.std(x, ddof=1) / np.sqrt(5)  # 2.78, not 1.96
-    assert scores.compute_ci(x, student=True)[1:] == pytest.approx((6.2 - t_half, 6.2 + t_half))
 
 
 def test_the_pooled_ci_is_students_t_over_the_episodes():
@@ -116,7 +114,7 @@ def test_summary_columns_scores_and_cis(episodes):
     for row in summary.itertuples():
         mine = episodes[(episodes["env"] == row.env) & (episodes["method"] == row.method)]["return"]
         per_episode = scores.compute_normalized(mine, row.random_return, row.best_baseline_return)
-        expected = scores.compute_ci(per_episode, student=True)
+        expected = scores.compute_ci(per_episode)
         np.testing.assert_allclose(
             (row.normalized_score, row.score_ci_low, row.score_ci_high), expected, rtol=1e-12
         )

@@ -66,7 +66,6 @@ RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "reference", "
 # torques drawn from their own key stream (evaluate.RANDOM_TORQUE_STREAM), no longer from bits the start
 # state's noise also used.
 RANDOM_REFERENCE = "torques-v2"
-Z_95 = 1.959963984540054  # the standard normal's 97.5% quantile
 EVOCONTROL_PREFIX = "mlp"
 UNFINISHED_MARK = " †"  # table.md: the cell's score includes unfinished runs
 REFERENCE_METHOD = "(reference)"  # best_baseline_method when J_best came from a reference CSV without one
@@ -98,11 +97,10 @@ def method_order(methods) -> list[str]:
     return sorted(set(methods), key=lambda m: (is_evocontrol(m), natural_key(m), m))
 
 
-def compute_ci(values, student: bool = False) -> tuple[float, float, float]:
-    """(mean, low, high) of the 95% CI of the mean of `values` [n]; NaNs are ignored. The normal
-    approximation, or with `student` Student's t with n - 1 degrees of freedom (what evoctl's CIs use: the
-    pooled episodes, where n may be a few, the seeds and the curves' runs, where 1.96 would understate the
-    spread: t is 12.7 for two).
+def compute_ci(values) -> tuple[float, float, float]:
+    """(mean, low, high) of the 95% CI of the mean of `values` [n], Student's t with n - 1 degrees of freedom
+    (every CI of evoctl's: the pooled episodes, where n may be a few, the seeds and the curves' runs, where
+    the normal's 1.96 would understate the spread: t is 12.7 for two); NaNs are ignored.
 
     With fewer than two values the spread is unknown and low = high = NaN.
     """
@@ -113,13 +111,9 @@ def compute_ci(values, student: bool = False) -> tuple[float, float, float]:
     mean = float(x.mean())
     if x.size < 2:
         return mean, math.nan, math.nan
-    if student:
-        import scipy.stats  # here: a second of imports that `evoctl eval`'s checks of its arguments skip
+    import scipy.stats  # here: a second of imports that `evoctl eval`'s checks of its arguments skip
 
-        quantile = float(scipy.stats.t.ppf(0.975, x.size - 1))
-    else:
-        quantile = Z_95
-    half = quantile * float(x.std(ddof=1)) / math.sqrt(x.size)
+    half = float(scipy.stats.t.ppf(0.975, x.size - 1)) * float(x.std(ddof=1)) / math.sqrt(x.size)
     return mean, mean - half, mean + half
 
 
@@ -140,10 +134,10 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     violations per episode (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
-        mean, low, high = compute_ci(group["return"], student=True)
+        mean, low, high = compute_ci(group["return"])
         finite = group[np.isfinite(group["return"].to_numpy(np.float64))]
         seed_means = finite.groupby("seed")["return"].mean()
-        _, seed_low, seed_high = compute_ci(seed_means, student=True)
+        _, seed_low, seed_high = compute_ci(seed_means)
         unfinished = group.loc[group["checkpoint_step"] < group["budget_sections"], "run_dir"]
         rows.append(
             {
@@ -185,7 +179,7 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
             [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
         )
         for at, column in zip(grid, values.T, strict=True):
-            mean, low, high = compute_ci(column, student=True)
+            mean, low, high = compute_ci(column)
             rows.append(
                 {
                     "env": env,
@@ -462,7 +456,7 @@ def compute_differences(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Dat
                 continue
             paired = pd.concat([by_episode.get((env, method), empty), base_episodes], axis=1, join="inner")
             d = (paired.iloc[:, 0] - paired.iloc[:, 1]).to_numpy()
-            diff, low, high = compute_ci(d, student=True)
+            diff, low, high = compute_ci(d)
             seeds = by_seed.get((env, method), empty)
             seed_diff = float(seeds.mean() - base_seeds.mean()) if len(seeds) else math.nan
             seed_low, seed_high, p_value = _welch(seeds.to_numpy(), base_seeds.to_numpy())
