@@ -271,7 +271,15 @@ def main() -> None:
     episode = env.episode_sim_steps
     pgpe_batch = args.pop_size * args.rollouts
     ppo_steps = cfg.ppo.num_steps * trainer.bilevel.substeps
+    opt = env.unwrapped.sys.opt
     result = {
+        # where the solver iterates to convergence, a step's cost depends on the constraints active in the
+        # states visited: the raw rate's (random actions) and the phases' (their policies') differ
+        "solver": {
+            "iterations": int(opt.iterations),
+            "ls_iterations": int(opt.ls_iterations),
+            "constraint_rows": jax.eval_shape(env.reset, jax.random.PRNGKey(0)).pipeline_state.efc_J.shape[0],
+        },
         "device": str(jax.devices()[0]),
         "device_kind": jax.devices()[0].device_kind,
         "jax": jax.__version__,
@@ -346,6 +354,18 @@ def main() -> None:
     for phase in ("pgpe", "ppo"):
         if f"{phase}_ratio" in result:
             lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
+    solver = result["solver"]
+    if (
+        solver["iterations"] > 1
+        and solver["constraint_rows"]
+        and ("pgpe_ratio" in result or "ppo_ratio" in result)
+    ):
+        lines.append(
+            f"(this env's MJX solver iterates up to {solver['iterations']} times a step until it "
+            "converges, so a step costs more where more constraints are active: the raw rate, under random "
+            "actions, visits other states than the phases' policies, and a ratio is no bound; "
+            "docs/performance.md)"
+        )
     lines.append(f"PPO phase time in its rollouts: {result['ppo_rollout_share']:.1%} (the rest: GAE, SGD)")
     done_rates = result["ppo_rollouts"]
     lines.append(

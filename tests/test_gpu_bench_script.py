@@ -28,6 +28,9 @@ def _check_bench(result: dict, table: str) -> None:
     assert "| PPO rollouts alone | 32 |" in table
     # reacher1d's episodes (63 high-level steps) outlast the smoke's 2 rollouts of 10: no auto-reset
     assert result["ppo_rollouts"]["dones_per_hl_step"] == result["ppo_rollouts"]["hl_steps_with_a_done"] == 0
+    # reacher1d's one unlimited hinge has no constraint rows: no note that its raw rate depends on the states
+    assert result["solver"] == {"iterations": 100, "ls_iterations": 50, "constraint_rows": 0}
+    assert "solver iterates" not in table
 
 
 def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
