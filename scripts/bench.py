@@ -278,7 +278,7 @@ def main() -> None:
         "solver": {
             "iterations": int(opt.iterations),
             "ls_iterations": int(opt.ls_iterations),
-            "constraint_rows": jax.eval_shape(env.reset, jax.random.PRNGKey(0)).pipeline_state.efc_J.shape[0],
+            "constraint_rows": state.ppo.env_state.sim.pipeline_state.efc_J.shape[-2],
         },
         "device": str(jax.devices()[0]),
         "device_kind": jax.devices()[0].device_kind,
@@ -355,11 +355,7 @@ def main() -> None:
         if f"{phase}_ratio" in result:
             lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
     solver = result["solver"]
-    if (
-        solver["iterations"] > 1
-        and solver["constraint_rows"]
-        and ("pgpe_ratio" in result or "ppo_ratio" in result)
-    ):
+    if solver["iterations"] > 1 and solver["constraint_rows"] and not args.no_raw:
         lines.append(
             f"(this env's MJX solver iterates up to {solver['iterations']} times a step until it "
             "converges, so a step costs more where more constraints are active: the raw rate, under random "

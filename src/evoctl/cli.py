@@ -442,11 +442,13 @@ def _discard_unused_run_dir() -> None:
     if not all(p.stat().st_mtime >= _STARTED for p in files):  # not all of it this process's
         return
     shutil.rmtree(run_dir, ignore_errors=True)
+    if _CWD_AT_START is None:  # no working directory at the start: nothing to compare the folders with
+        return
     # and the folders Hydra made for it (`runs/`), if they are empty and were not there when it started
     for parent in run_dir.resolve().parents:
         try:
             top = parent.relative_to(_CWD_AT_START.resolve()).parts[:1]
-        except (AttributeError, ValueError):  # no working directory at the start, or outside it
+        except ValueError:  # outside it
             return
         if not top or top[0] in _ENTRIES_AT_START or any(parent.iterdir()):
             return
