@@ -376,52 +376,64 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     assert "ERROR" not in noted.stderr
 
 
-def test_a_ctrl_c_while_deferred_or_discarded_is_raised_at_the_next_safe_point():
-    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # a pytest worker may hold another
+@pytest.mark.parametrize(
+    "signum, raised", [(signal.SIGINT, KeyboardInterrupt), (signal.SIGTERM, train.Terminated)]
+)
+def test_a_stop_signal_while_deferred_or_discarded_is_raised_at_the_next_safe_point(signum, raised):
+    default = train._StopSignals.DEFAULTS[signum]
+    outer = signal.signal(signum, default)  # a pytest worker may hold another
     try:
-        with train._CtrlC() as ctrl_c:
-            with pytest.raises(KeyboardInterrupt):
-                with ctrl_c.deferred():  # a checkpoint being written
-                    os.kill(os.getpid(), signal.SIGINT)
+        with train._StopSignals() as stop:
+            with pytest.raises(raised):
+                with stop.deferred():  # a checkpoint being written
+                    os.kill(os.getpid(), signum)
                     time.sleep(0.05)
                     finished = True  # the save goes on to its end
             assert finished
-        with train._CtrlC() as ctrl_c:
+        with train._StopSignals() as stop:
             reached = []
-            with pytest.raises(KeyboardInterrupt):
-                with ctrl_c.deferred():
-                    os.kill(os.getpid(), signal.SIGINT)
+            with pytest.raises(raised):
+                with stop.deferred():
+                    os.kill(os.getpid(), signum)
                     time.sleep(0.05)
                     reached.append("first deferred")
-                    os.kill(os.getpid(), signal.SIGINT)  # a second one: at once, the save cut short
+                    os.kill(os.getpid(), signum)  # a second one: at once, the save cut short
                     time.sleep(0.05)
                     reached.append("after the second")
             assert reached == ["first deferred"]
-        with train._CtrlC() as ctrl_c:
+        with train._StopSignals() as stop:
             try:  # discarded, as Python does with one raised inside a callback (JAX's GC callback)
-                os.kill(os.getpid(), signal.SIGINT)
+                os.kill(os.getpid(), signum)
                 time.sleep(0.05)
             except KeyboardInterrupt:
                 pass
-            with pytest.raises(KeyboardInterrupt):
-                ctrl_c.check()
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's, back
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        with train._CtrlC():  # an ignored SIGINT (a job a script started with `&`) stays ignored
-            os.kill(os.getpid(), signal.SIGINT)
+            with pytest.raises(raised):
+                stop.check()
+        assert signal.getsignal(signum) is default  # the default, back
+        signal.signal(signum, signal.SIG_IGN)
+        with train._StopSignals():  # an ignored one (SIGINT of a job a script started with `&`) stays ignored
+            os.kill(os.getpid(), signum)
+            time.sleep(0.05)
+        launchers = lambda *_: None  # a launcher's own handler (submitit's for SIGTERM) stays
+        signal.signal(signum, launchers)
+        with train._StopSignals():
+            assert signal.getsignal(signum) is launchers
+            os.kill(os.getpid(), signum)
             time.sleep(0.05)
     finally:
-        signal.signal(signal.SIGINT, outer)
+        signal.signal(signum, outer)
 
 
 @pytest.mark.slow
-def test_ctrl_c_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_over(tmp_path):
+def test_a_sigterm_before_the_first_checkpoint_says_how_to_go_on_and_resume_starts_over(tmp_path):
+    # SIGTERM (a scheduler's stop, `kill`) goes the way of a Ctrl-C (the sweep test's), with its own status
     run = tmp_path / "run"
     args = ["train", *SMOKE, "lowlevel=pd", f"hydra.run.dir={run}"]
-    fault = {"EVOCTL_FAULT_KILL_AFTER_SECTION": "0.ppo", "EVOCTL_FAULT_SIGNAL": "INT"}
+    fault = {"EVOCTL_FAULT_KILL_AFTER_SECTION": "0.ppo", "EVOCTL_FAULT_SIGNAL": "TERM"}
     stopped = evoctl(*args, cwd=tmp_path, env_extra=fault)
-    assert stopped.returncode == 130 and "Traceback" not in stopped.stderr
-    assert f"interrupted before its first checkpoint; go on with: evoctl train resume={run}" in stopped.stderr
+    assert stopped.returncode == 143 and "Traceback" not in stopped.stderr
+    hint = f"terminated (SIGTERM) before its first checkpoint; go on with: evoctl train resume={run}"
+    assert hint in stopped.stderr
     assert checkpoint.complete_steps(run) == [] and "ppo,0," in (run / "metrics.csv").read_text()
 
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)

@@ -90,11 +90,15 @@ def _train(argv: list[str]) -> None:
 
         try:
             run_training(train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir))
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as stop:  # a Ctrl-C, or a SIGTERM (train.Terminated)
+            from evoctl.train import Terminated
+
             hydra_cfg = HydraConfig.get()
             sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
-            print(_interrupted(Path(hydra_cfg.runtime.output_dir), argv, sweep_dir), file=sys.stderr)
-            raise SystemExit(130) from None  # the shell's code for a SIGINT
+            how = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+            print(_interrupted(Path(hydra_cfg.runtime.output_dir), argv, sweep_dir, how), file=sys.stderr)
+            # the shell's codes for a SIGTERM and a SIGINT
+            raise SystemExit(143 if isinstance(stop, Terminated) else 130) from None
 
     sys.argv = ["evoctl train", *argv]
     train_app()
@@ -394,22 +398,25 @@ def _check_output_dirs(argv: list[str]) -> None:
             raise SystemExit(f"evoctl train: {arg}: {why}; choose another dir")
 
 
-def _interrupted(run_dir: Path, argv: list[str], sweep_dir: str | None = None) -> str:
-    """Ctrl-C's one line instead of a traceback out of JAX: where the run can go on from. In a sweep
-    (`sweep_dir`), the sweep's command relaunched with resume=auto, which also runs the jobs not started."""
+def _interrupted(
+    run_dir: Path, argv: list[str], sweep_dir: str | None = None, how: str = "interrupted"
+) -> str:
+    """A Ctrl-C's or SIGTERM's one line instead of a traceback out of JAX: where the run can go on from. In a
+    sweep (`sweep_dir`), the sweep's command relaunched with resume=auto, which also runs the jobs not
+    started. how: what stopped it ("interrupted", "terminated (SIGTERM)")."""
     from evoctl.checkpoint import latest_step
 
     step = latest_step(run_dir)
     done = "before its first checkpoint" if step is None else f"after checkpoint {step}"
     if sweep_dir is None:
         resume = shlex.quote(str(run_dir))
-        return f"evoctl train: interrupted {done}; go on with: evoctl train resume={resume}"
+        return f"evoctl train: {how} {done}; go on with: evoctl train resume={resume}"
     sweep = _hydra_quoted(str(Path(sweep_dir).resolve()))
     again = _with_overrides(
         argv, ("resume=", "hydra.sweep.dir="), ["resume=auto", f"hydra.sweep.dir={sweep}"]
     )
     return (
-        f"evoctl train: interrupted {run_dir} {done}; to go on with the sweep (this job and the ones not "
+        f"evoctl train: {how} {run_dir} {done}; to go on with the sweep (this job and the ones not "
         f"run yet), relaunch it with resume=auto: evoctl train {shlex.join(again)}"
     )
 

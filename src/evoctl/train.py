@@ -324,39 +324,49 @@ def _fault_injection(point: str) -> None:
         os.kill(os.getpid(), signal.Signals[f"SIG{os.environ.get(FAULT_SIGNAL_ENV, 'KILL')}"])
 
 
-class _CtrlC:
-    """Ctrl-C of a training, made safe: raised as KeyboardInterrupt at once, as Python does, except while a
-    checkpoint is written (Orbax's save threads then fail with a hundred lines of tracebacks): there it is
-    raised when the save is complete, and a second Ctrl-C raises at once. A Ctrl-C that Python discards,
-    arriving inside a callback (JAX's GC callback during compilation), is raised at the next `check`.
-    Only the main thread can hold a handler, and only Python's own is replaced; elsewhere this does nothing.
+class Terminated(KeyboardInterrupt):
+    """A SIGTERM (`kill`, a scheduler stopping the job, `docker stop`), raised where a Ctrl-C would be: the
+    run ends as after a Ctrl-C, with the same line on how to go on, and exit status 143."""
+
+
+class _StopSignals:
+    """Ctrl-C and SIGTERM of a training, made safe: raised at once (KeyboardInterrupt; Terminated for a
+    SIGTERM), as Python does for a Ctrl-C, except while a checkpoint is written (Orbax's save threads then
+    fail with a hundred lines of tracebacks): there it is raised when the save is complete, and a second
+    signal raises at once. One that Python discards, arriving inside a callback (JAX's GC callback during
+    compilation), is raised at the next `check`. Either is seen only between jitted calls: a phase running
+    on the device finishes first.
+    Only the main thread can hold a handler, and only the defaults are replaced (Python's for SIGINT, the
+    system's for SIGTERM): an ignored signal stays ignored, and a launcher's own handler (submitit's) stays.
     A job of several processes does not defer: a process waiting for the others in the save's collectives
     while they had stopped would hang."""
 
+    DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+
     def __init__(self):
-        self.requested, self._deferring, self._previous = False, False, None
+        self.requested: type[KeyboardInterrupt] | None = None
+        self._deferring, self._previous = False, {}
 
     def __enter__(self):
-        # Python's own handler only: an ignored SIGINT (a job started with `&` by a script) stays ignored
-        if (
-            threading.current_thread() is threading.main_thread()
-            and signal.getsignal(signal.SIGINT) is signal.default_int_handler
-        ):
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+        if threading.current_thread() is threading.main_thread():
+            for signum, default in self.DEFAULTS.items():
+                if signal.getsignal(signum) is default:
+                    self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
     def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
 
     def _handle(self, signum, frame):
-        again, self.requested = self.requested, True
+        again = self.requested is not None
+        self.requested = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
         if not self._deferring or again:
-            raise KeyboardInterrupt
+            raise self.requested
 
     def check(self) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
+        if self.requested is not None:
+            raise self.requested
 
     @contextlib.contextmanager
     def deferred(self):
@@ -714,12 +724,12 @@ def run_training(
     run_dir.mkdir(parents=True, exist_ok=True)
     # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
     # others wait in their first collective), so those jobs train unguarded.
-    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)), _CtrlC() as ctrl_c:
-        return _train_in(cfg, run_dir, ctrl_c, on_locked)
+    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)), _StopSignals() as stop:
+        return _train_in(cfg, run_dir, stop, on_locked)
 
 
 def _train_in(
-    cfg: TrainConfig, run_dir: Path, ctrl_c: _CtrlC, on_locked: Callable[[Path], None] | None = None
+    cfg: TrainConfig, run_dir: Path, stop: _StopSignals, on_locked: Callable[[Path], None] | None = None
 ) -> dict:
     # In a job of several processes (docs/scaling.md) every process trains, and Orbax has them all take part
     # in each checkpoint; the run's other files are written by process 0 alone.
@@ -856,7 +866,7 @@ def _train_in(
 
     with progress:
         for section in range(start, sections):
-            ctrl_c.check()
+            stop.check()
             alpha_ppo = trainer.alpha(section / sections)
             env_state = state.ppo.env_state.replace(alpha=jnp.float32(alpha_ppo))
             # Each section starts from the placed layout (its alpha and the low level PGPE left are new
@@ -902,7 +912,7 @@ def _train_in(
                 n_ended = sum(n for _, n in ended)
                 chunk_return = sum(j * n for j, n in ended) / n_ended if n_ended else float("nan")
                 progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
-                ctrl_c.check()
+                stop.check()
             _fault_injection(f"{section}.ppo")
             pgpe_state = state.pgpe
             if trainer.trainable:
@@ -934,7 +944,7 @@ def _train_in(
                 check_diverged(rows, "pgpe", section)
                 fitness = rows[-1]["train/pgpe/mean_fitness"]
                 progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
-                ctrl_c.check()
+                stop.check()
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
@@ -947,7 +957,7 @@ def _train_in(
                 "config": to_dict(cfg),
                 "alpha_next": trainer.alpha((section + 1) / sections),
             }
-            with ctrl_c.deferred():  # a Ctrl-C during the save: raised once it is complete
+            with stop.deferred():  # a Ctrl-C or SIGTERM during the save: raised once it is complete
                 _fault_injection(f"{section + 1}.saving")
                 ckpt.save(section + 1, sharding.to_host(state), meta)
             _fault_injection(str(section + 1))
@@ -964,7 +974,7 @@ def _train_in(
     ppo_state = sharding.place_ppo_state(state.ppo, trainer.mesh)  # the layout `evaluate` was compiled for
     result = evaluate(ppo_state, ppo_state.env_state.ll_params, final_alpha, final_key)
     jax.block_until_ready(result)
-    ctrl_c.check()  # a Ctrl-C dropped during the evaluation: before summary.json marks the run complete
+    stop.check()  # a Ctrl-C dropped during the evaluation: before summary.json marks the run complete
     summary = {
         "env": cfg.env.name,
         "lowlevel": cfg.lowlevel.name,
