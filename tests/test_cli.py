@@ -121,6 +121,10 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     default = evoctl("train", "ppo.learning_rate=-1", cwd=tmp_path)
     assert default.returncode == 1 and "invalid config" in default.stderr
     assert not (tmp_path / "runs").exists()
+    # a sweep refused at its first job: nor its folder with Hydra's multirun.yaml
+    swept = evoctl("train", "-m", "ppo.learning_rate=-1,1e-3", cwd=tmp_path)
+    assert swept.returncode == 1 and "invalid config" in swept.stderr
+    assert not (tmp_path / "multirun").exists()
 
 
 def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path):

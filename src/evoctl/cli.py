@@ -436,19 +436,28 @@ def _cwd_entries() -> tuple[Path | None, set[str]]:
 _CWD_AT_START, _ENTRIES_AT_START = _cwd_entries()  # what a refused job's empty `runs/` was not
 
 
+SWEEP_RECORD = "multirun.yaml"  # Hydra's record of a sweep, in its hydra.sweep.dir
+
+
 def _discard_unused_run_dir() -> None:
     """The job's directory, if Hydra made it for this refused config alone (nothing in it but Hydra's
     `.hydra/` and the job's log, all written by this process): a rejected override should not leave a
-    run-looking directory behind."""
+    run-looking directory behind. In a sweep refused at its first job, Hydra's multirun.yaml too."""
     from hydra.core.hydra_config import HydraConfig
 
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    hydra_cfg = HydraConfig.get()
+    run_dir = Path(hydra_cfg.runtime.output_dir)
     if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= {HYDRA_FILES_DIR, "train.log"}:
         return
     files = [p for p in run_dir.rglob("*") if p.is_file()]
     if not all(p.stat().st_mtime >= _STARTED for p in files):  # not all of it this process's
         return
     shutil.rmtree(run_dir, ignore_errors=True)
+    if hydra_cfg.mode.name == "MULTIRUN":  # no job of the sweep is left: its record goes too
+        record = Path(hydra_cfg.sweep.dir) / SWEEP_RECORD
+        with contextlib.suppress(OSError):
+            if os.listdir(record.parent) == [SWEEP_RECORD] and record.stat().st_mtime >= _STARTED:
+                record.unlink()
     if _CWD_AT_START is None:  # no working directory at the start: nothing to compare the folders with
         return
     # and the folders Hydra made for it (`runs/`), if they are empty and were not there when it started
