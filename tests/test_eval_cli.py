@@ -539,11 +539,14 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         # a baseline ignores the anneal and PGPE: the same training
         (Path("e"), dataclasses.replace(pd_run, seed=1, anneal=AnnealConfig("none"))),
         (Path("g"), dataclasses.replace(pd_run, pgpe=dataclasses.replace(base.pgpe, generations=2))),
-        # its own final evaluation's length, the PPO updates' split between reports: not what it trained
+        # its own final evaluation's length, the PPO updates' and PGPE generations' split between reports:
+        # not what it trained
         (
             Path("h"),
             dataclasses.replace(
-                pd_run, seed=2, budget=dataclasses.replace(base.budget, eval_episodes=8, ppo_chunks=2)
+                pd_run,
+                seed=2,
+                budget=dataclasses.replace(base.budget, eval_episodes=8, ppo_chunks=2, pgpe_chunks=2),
             ),
         ),
     ]

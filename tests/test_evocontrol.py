@@ -149,6 +149,38 @@ def test_ppo_chunks_are_equal_where_they_can_be(lowlevel, budget, expected):
 
 
 @pytest.mark.parametrize(
+    "generations, chunks, expected", [(8, 1, [8]), (8, 3, [4, 4]), (10, 4, [5, 5]), (7, 4, [2, 2, 2, 1])]
+)
+def test_pgpe_chunks_are_equal_where_they_can_be(generations, chunks, expected):
+    cfg = tiny_config(generations=generations)
+    cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, pgpe_chunks=chunks))
+    assert Trainer(cfg).pgpe_chunk_sizes == expected
+
+
+def test_pgpe_chunks_report_progress_and_run_the_same_generations_bit_for_bit(
+    evocontrol_run, tmp_path, caplog
+):
+    """budget.pgpe_chunks=3 splits each section's 10 generations into 2 jitted chunks of 5, a progress line
+    after each; the run ends in the checkpoint and the PGPE rows of the run in one chunk, bit for bit."""
+    cfg, run_dir, _, rows = evocontrol_run
+    chunked = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, pgpe_chunks=3))
+    with caplog.at_level("INFO", logger="evoctl.progress"):
+        run_training(chunked, tmp_path / "chunked")
+    assert sum(" pgpe s" in r.getMessage() for r in caplog.records) == 2 * 2  # 2 sections x 2 chunks
+    ours, theirs = checkpoint.restore_leaves(tmp_path / "chunked", 2), checkpoint.restore_leaves(run_dir, 2)
+    assert ours.keys() == theirs.keys()
+    for key in ours:
+        np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
+    with (tmp_path / "chunked" / "metrics.csv").open() as f:
+        chunked_rows = list(csv.DictReader(f))
+    timing = ("steps_per_s", "wall_s", "includes_compile")
+    same = lambda table: [
+        {k: v for k, v in r.items() if k not in timing} for r in table if r["phase"] == "pgpe"
+    ]
+    assert same(chunked_rows) == same(rows) and len(same(rows)) == 2 * 10
+
+
+@pytest.mark.parametrize(
     "lowlevel, budget, total, warned",
     [
         # 8 sections x (12 updates x 1024 envs x 10 steps x 16 substeps + 512 x 16 x 1000 steps x 8 gens)

@@ -3,4 +3,5 @@ name: paper
 hl_steps: 1000000
 sections: 8
 ppo_chunks: 4
+pgpe_chunks: 1           # the PGPE generations of a section in one jitted call: seconds on a GPU
 eval_episodes: 128

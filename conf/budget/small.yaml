@@ -5,6 +5,7 @@ budget:
   hl_steps: 300000
   sections: 8
   ppo_chunks: 2
+  pgpe_chunks: 2         # a progress line every 2 generations
   eval_episodes: 64
 ppo:
   num_envs: 256

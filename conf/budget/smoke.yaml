@@ -5,6 +5,7 @@ budget:
   hl_steps: 1024
   sections: 2
   ppo_chunks: 1
+  pgpe_chunks: 1
   eval_episodes: 4
 ppo:
   num_envs: 16

@@ -98,7 +98,8 @@ class AnnealConfig:
 class BudgetConfig:
     """How long to train: `hl_steps` high-level (31.25 Hz) steps split into `sections` (K, SPEC §5).
 
-    `ppo_chunks` splits each section's PPO updates into jitted chunks between progress reports.
+    `ppo_chunks` splits each section's PPO updates, and `pgpe_chunks` its PGPE generations, into jitted
+    chunks between progress reports (the same updates and generations, bit for bit, in any split).
     `eval_episodes` episodes are run at the end to report the final return.
     """
 
@@ -106,10 +107,11 @@ class BudgetConfig:
     hl_steps: int = 1_000_000
     sections: int = 8
     ppo_chunks: int = 4
+    pgpe_chunks: int = 1
     eval_episodes: int = 128
 
     def __post_init__(self):
-        for name in ("hl_steps", "sections", "ppo_chunks", "eval_episodes"):
+        for name in ("hl_steps", "sections", "ppo_chunks", "pgpe_chunks", "eval_episodes"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"budget.{name} must be a positive int, got {getattr(self, name)!r}")
 
@@ -295,7 +297,11 @@ def _typed_by_schema(data: dict) -> dict:
 
 # Keys added to the config after runs had been saved, with the value that reproduces those runs: a saved
 # config without the key ran without the feature.
-ADDED_KEYS: dict[tuple[str, ...], Any] = {("ppo", "normalize_reward"): False, ("ppo", "start_pool"): False}
+ADDED_KEYS: dict[tuple[str, ...], Any] = {
+    ("ppo", "normalize_reward"): False,
+    ("ppo", "start_pool"): False,
+    ("budget", "pgpe_chunks"): 1,  # a run saved before it had its PGPE phase in one piece
+}
 
 
 def _holder(data: dict, path: tuple[str, ...]) -> dict | None:

@@ -93,9 +93,13 @@ def env_label(cfg: EnvConfig) -> str:
 # differ only there share one compiled `evaluate` (`devices` only shards training).
 RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
 # Budget keys that do not change what a run trains, so not a variant: the length of the run's own final
-# evaluation (summary.json), and how its PPO updates are split between progress reports (the same updates,
-# bit for bit: tests/test_evocontrol.py).
-UNTRAINED_BUDGET_KEYS = {"eval_episodes": BudgetConfig.eval_episodes, "ppo_chunks": BudgetConfig.ppo_chunks}
+# evaluation (summary.json), and how its PPO updates and PGPE generations are split between progress reports
+# (the same updates and generations, bit for bit: tests/test_evocontrol.py).
+UNTRAINED_BUDGET_KEYS = {
+    "eval_episodes": BudgetConfig.eval_episodes,
+    "ppo_chunks": BudgetConfig.ppo_chunks,
+    "pgpe_chunks": BudgetConfig.pgpe_chunks,
+}
 
 
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:

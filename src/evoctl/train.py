@@ -97,6 +97,17 @@ VERSIONED_PACKAGES = (
 )
 
 
+def split_into_chunks(n: int, chunks: int) -> list[int]:
+    """n steps (PPO updates, PGPE generations) split into at most `chunks` jitted chunks between progress
+    reports. Equal chunks where a count of at least half of `chunks` divides n: a chunk's length is static,
+    so unequal chunks compile the phase twice (torque_500hz's 195 PPO updates give 3 x 65, not 49 + 48)."""
+    most = min(chunks, n)
+    for count in range(most, max(1, (most + 1) // 2) - 1, -1):
+        if n % count == 0:
+            return [n // count] * count
+    return [n // most + (1 if i < n % most else 0) for i in range(most)]
+
+
 @struct.dataclass
 class TrainState:
     """Everything a checkpoint holds besides the JSON meta. pgpe is {} for the baselines."""
@@ -150,16 +161,13 @@ class Trainer:
 
     @property
     def chunk_sizes(self) -> list[int]:
-        """The section's PPO updates split into at most `ppo_chunks` jitted chunks between progress reports.
+        """The section's PPO updates split into at most `ppo_chunks` jitted chunks (`split_into_chunks`)."""
+        return split_into_chunks(self.updates_per_section, self.cfg.budget.ppo_chunks)
 
-        Equal chunks where a count of at least half of `ppo_chunks` divides the updates: a chunk's length is
-        static, so unequal chunks compile the PPO phase twice (torque_500hz's 195 gives 3 x 65, not 49 + 48).
-        """
-        n, most = self.updates_per_section, min(self.cfg.budget.ppo_chunks, self.updates_per_section)
-        for chunks in range(most, max(1, (most + 1) // 2) - 1, -1):
-            if n % chunks == 0:
-                return [n // chunks] * chunks
-        return [n // most + (1 if i < n % most else 0) for i in range(most)]
+    @property
+    def pgpe_chunk_sizes(self) -> list[int]:
+        """The section's PGPE generations split into at most `pgpe_chunks` jitted chunks."""
+        return split_into_chunks(self.cfg.pgpe.generations, self.cfg.budget.pgpe_chunks)
 
     def alpha(self, progress: float) -> float:
         """The PD share; the baselines have no MLP and ignore it, and are run at 1."""
@@ -181,10 +189,14 @@ class Trainer:
         """The frozen high level at its mean action, for one env: obs [obs] -> action [hl_action]."""
         return functools.partial(self.ppo.policy_action, ppo_state.params, ppo_state.normalizer)
 
-    @functools.partial(jax.jit, static_argnums=0)
-    def pgpe_phase(self, pgpe_state: Any, ppo_state: PPOState, alpha: jax.Array) -> tuple[Any, dict]:
-        """The section's PGPE generations in one scan; fitness = mean return over `rollouts` episodes of the
-        whole bi-level system, the same episode seeds for every individual of a generation [ours]."""
+    @functools.partial(jax.jit, static_argnums=0, static_argnames="generations")
+    def pgpe_phase(
+        self, pgpe_state: Any, ppo_state: PPOState, alpha: jax.Array, generations: int | None = None
+    ) -> tuple[Any, dict]:
+        """`generations` PGPE generations (default: the section's, `pgpe.generations`) in one scan; fitness =
+        mean return over `rollouts` episodes of the whole bi-level system, the same episode seeds for every
+        individual of a generation [ours]. A chunk of a section's generations: the PRNG key is in the state,
+        so chunks of any split run the section's generations bit for bit."""
         cfg = self.cfg.pgpe
         _, unravel = pgpe.flatten_params(ppo_state.env_state.ll_params)
         policy = self.hl_policy(ppo_state)
@@ -196,7 +208,7 @@ class Trainer:
             return sharding.constrain_batch(jax.vmap(evaluate)(params), self.mesh)
 
         body = lambda state, _: pgpe.generation_step(cfg, fitness_fn, state)
-        return jax.lax.scan(body, pgpe_state, length=cfg.generations)
+        return jax.lax.scan(body, pgpe_state, length=generations or cfg.generations)
 
     @functools.partial(jax.jit, static_argnums=(0, 5))
     def evaluate(self, ppo_state: PPOState, ll_params: Any, alpha: jax.Array, key: jax.Array, episodes: int):
@@ -808,13 +820,21 @@ def _train_in(
     episodes = cfg.budget.eval_episodes
     ahead = _CompiledAhead()
     ppo_shape, pgpe_shape = _abstract(state.ppo), _abstract(state.pgpe)
-    pgpe_phase = None
+    pgpe_phases = {}  # a chunk's generations -> the PGPE phase of that length
     if trainer.trainable and start < sections:
-        pgpe_phase = ahead.add(
-            "the PGPE phase",
-            lambda: Trainer.pgpe_phase.lower(trainer, pgpe_shape, ppo_shape, _abstract(final_alpha, False)),
-            trainer.pgpe_phase,
-        )
+        for gens in dict.fromkeys(trainer.pgpe_chunk_sizes):
+            pgpe_phases[gens] = ahead.add(
+                "the PGPE phase",
+                functools.partial(
+                    Trainer.pgpe_phase.lower,
+                    trainer,
+                    pgpe_shape,
+                    ppo_shape,
+                    _abstract(final_alpha, False),
+                    generations=gens,
+                ),
+                functools.partial(trainer.pgpe_phase, generations=gens),
+            )
     evaluate = ahead.add(
         "the final evaluation",
         lambda: Trainer.evaluate.lower(
@@ -917,34 +937,38 @@ def _train_in(
             pgpe_state = state.pgpe
             if trainer.trainable:
                 alpha_pgpe = trainer.alpha((section + 1) / sections)
-                t0 = time.perf_counter()
-                # pgpe_state in the layout it was compiled for (on a resume it is the restored one's)
-                pgpe_state = sharding.replicate(pgpe_state, trainer.mesh)
-                pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
-                jax.block_until_ready(pgpe_state)
-                dt = time.perf_counter() - t0
-                ran_ahead = pgpe_phase.compiled_before_first_call()
-                sim = trainer.pgpe_sim_steps_per_section()
-                per_gen = sim // cfg.pgpe.generations
-                gens = np.arange(cfg.pgpe.generations)
-                sim_steps = counters["sim_steps"] + per_gen * (gens + 1)
-                counters["pgpe_sim_steps"] += sim
-                counters["sim_steps"] += sim
-                base = {
-                    "phase": "pgpe",
-                    "section": section,
-                    "alpha": alpha_pgpe,
-                    "steps_per_s": sim / dt,
-                    "ppo_steps": counters["ppo_steps"],
-                    "wall_s": time.perf_counter() - t_run,
-                    "includes_compile": int(progress.includes_compile("pgpe", sim, ran_ahead)),
-                }
-                rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": section * len(gens) + gens})
-                metrics_log.write(rows)
-                check_diverged(rows, "pgpe", section)
-                fitness = rows[-1]["train/pgpe/mean_fitness"]
-                progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
-                stop.check()
+                per_gen = trainer.pgpe_sim_steps_per_section() // cfg.pgpe.generations
+                done_gens = 0
+                for gens in trainer.pgpe_chunk_sizes:
+                    pgpe_phase = pgpe_phases[gens]
+                    t0 = time.perf_counter()
+                    # pgpe_state in the layout it was compiled for (on a resume it is the restored one's)
+                    pgpe_state = sharding.replicate(pgpe_state, trainer.mesh)
+                    pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
+                    jax.block_until_ready(pgpe_state)
+                    dt = time.perf_counter() - t0
+                    ran_ahead = pgpe_phase.compiled_before_first_call()
+                    sim = gens * per_gen
+                    iteration = section * cfg.pgpe.generations + done_gens + np.arange(gens)
+                    sim_steps = counters["sim_steps"] + per_gen * (np.arange(gens) + 1)
+                    done_gens += gens
+                    counters["pgpe_sim_steps"] += sim
+                    counters["sim_steps"] += sim
+                    base = {
+                        "phase": "pgpe",
+                        "section": section,
+                        "alpha": alpha_pgpe,
+                        "steps_per_s": sim / dt,
+                        "ppo_steps": counters["ppo_steps"],
+                        "wall_s": time.perf_counter() - t_run,
+                        "includes_compile": int(progress.includes_compile("pgpe", sim, ran_ahead)),
+                    }
+                    rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": iteration})
+                    metrics_log.write(rows)
+                    check_diverged(rows, "pgpe", section)
+                    fitness = rows[-1]["train/pgpe/mean_fitness"]
+                    progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
+                    stop.check()
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
