@@ -21,15 +21,22 @@ from evoctl.config import (  # noqa: E402
 from evoctl.train import Trainer, _check_same_run, _checked_meta, restore_train_state  # noqa: E402
 
 
-@pytest.mark.parametrize("key", ["normalize_reward", "start_pool"])
-def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with(key):
-    saved = to_dict(TrainConfig())
-    del saved["ppo"][key]
-    assert getattr(to_train_config(upgrade_saved_config(saved)).ppo, key) is False
-    assert key not in saved["ppo"]  # not modified in place
+@pytest.mark.parametrize(
+    "group, key, ours, ran_with",
+    [
+        ("ppo", "normalize_reward", True, False),
+        ("ppo", "start_pool", True, False),
+        ("budget", "pgpe_chunks", 2, 1),
+    ],
+)
+def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with(group, key, ours, ran_with):
     current = to_dict(TrainConfig())
-    assert getattr(to_train_config(upgrade_saved_config(current)).ppo, key) is True
-    assert keys_added_since(saved) == {f"ppo.{key}"} and keys_added_since(current) == set()
+    current[group][key] = ours  # today's value (a default, or budget=small's pgpe_chunks)
+    saved = {**current, group: {k: v for k, v in current[group].items() if k != key}}
+    assert getattr(getattr(to_train_config(upgrade_saved_config(saved)), group), key) == ran_with
+    assert key not in saved[group]  # not modified in place
+    assert getattr(getattr(to_train_config(upgrade_saved_config(current)), group), key) == ours
+    assert keys_added_since(saved) == {f"{group}.{key}"} and keys_added_since(current) == set()
 
 
 def test_a_format_2_run_restores_without_a_start_pool(tmp_path):
