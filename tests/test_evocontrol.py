@@ -160,13 +160,16 @@ def test_pgpe_chunks_are_equal_where_they_can_be(generations, chunks, expected):
 def test_pgpe_chunks_report_progress_and_run_the_same_generations_bit_for_bit(
     evocontrol_run, tmp_path, caplog
 ):
-    """budget.pgpe_chunks=3 splits each section's 10 generations into 2 jitted chunks of 5, a progress line
-    after each; the run ends in the checkpoint and the PGPE rows of the run in one chunk, bit for bit."""
+    """budget.pgpe_chunks=10 runs each section's 10 generations as 10 jitted scans of one (a scan XLA may
+    inline), compiled ahead once, a progress line after each; the run ends in the checkpoint and the PGPE
+    rows of the run in one chunk, bit for bit."""
     cfg, run_dir, _, rows = evocontrol_run
-    chunked = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, pgpe_chunks=3))
-    with caplog.at_level("INFO", logger="evoctl.progress"):
+    chunked = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, pgpe_chunks=10))
+    assert Trainer(chunked).pgpe_chunk_sizes == [1] * 10
+    with caplog.at_level("INFO"):
         run_training(chunked, tmp_path / "chunked")
-    assert sum(" pgpe s" in r.getMessage() for r in caplog.records) == 2 * 2  # 2 sections x 2 chunks
+    assert sum(" pgpe s" in r.getMessage() for r in caplog.records) == 2 * 10  # 2 sections x 10 chunks
+    assert "compiling it again" not in caplog.text  # the chunk compiled ahead ran every chunk
     ours, theirs = checkpoint.restore_leaves(tmp_path / "chunked", 2), checkpoint.restore_leaves(run_dir, 2)
     assert ours.keys() == theirs.keys()
     for key in ours:

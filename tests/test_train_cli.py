@@ -384,15 +384,15 @@ def test_a_stop_signal_while_deferred_or_discarded_is_raised_at_the_next_safe_po
     outer = signal.signal(signum, default)  # a pytest worker may hold another
     try:
         with train._StopSignals() as stop:
-            with pytest.raises(raised):
+            with pytest.raises(KeyboardInterrupt) as got:
                 with stop.deferred():  # a checkpoint being written
                     os.kill(os.getpid(), signum)
                     time.sleep(0.05)
                     finished = True  # the save goes on to its end
-            assert finished
+            assert finished and type(got.value) is raised  # Terminated is a KeyboardInterrupt too
         with train._StopSignals() as stop:
             reached = []
-            with pytest.raises(raised):
+            with pytest.raises(KeyboardInterrupt) as got:
                 with stop.deferred():
                     os.kill(os.getpid(), signum)
                     time.sleep(0.05)
@@ -400,15 +400,16 @@ def test_a_stop_signal_while_deferred_or_discarded_is_raised_at_the_next_safe_po
                     os.kill(os.getpid(), signum)  # a second one: at once, the save cut short
                     time.sleep(0.05)
                     reached.append("after the second")
-            assert reached == ["first deferred"]
+            assert reached == ["first deferred"] and type(got.value) is raised
         with train._StopSignals() as stop:
             try:  # discarded, as Python does with one raised inside a callback (JAX's GC callback)
                 os.kill(os.getpid(), signum)
                 time.sleep(0.05)
             except KeyboardInterrupt:
                 pass
-            with pytest.raises(raised):
+            with pytest.raises(KeyboardInterrupt) as got:
                 stop.check()
+            assert type(got.value) is raised
         assert signal.getsignal(signum) is default  # the default, back
         signal.signal(signum, signal.SIG_IGN)
         with train._StopSignals():  # an ignored one (SIGINT of a job a script started with `&`) stays ignored
@@ -422,6 +423,18 @@ def test_a_stop_signal_while_deferred_or_discarded_is_raised_at_the_next_safe_po
             time.sleep(0.05)
     finally:
         signal.signal(signum, outer)
+
+
+def test_the_stop_line_names_the_signal_and_the_resume_command(tmp_path):
+    """A single run's line (the sweep's: the stopped multirun test); the SIGTERM one end to end below."""
+    from evoctl.cli import _interrupted
+
+    run = tmp_path / "run dir"
+    run.mkdir()
+    go_on = f"go on with: evoctl train resume={shlex.quote(str(run))}"
+    assert _interrupted(run, []) == f"evoctl train: interrupted before its first checkpoint; {go_on}"
+    stopped = _interrupted(run, [], how="terminated (SIGTERM)")
+    assert stopped == f"evoctl train: terminated (SIGTERM) before its first checkpoint; {go_on}"
 
 
 @pytest.mark.slow

@@ -824,7 +824,7 @@ def _train_in(
     if trainer.trainable and start < sections:
         for gens in dict.fromkeys(trainer.pgpe_chunk_sizes):
             pgpe_phases[gens] = ahead.add(
-                "the PGPE phase",
+                f"the PGPE phase ({gens} generations a chunk)",
                 functools.partial(
                     Trainer.pgpe_phase.lower,
                     trainer,
@@ -856,6 +856,7 @@ def _train_in(
         ppo_batch,
         substeps,
         f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens"
+        + (f" in chunks of {trainer.pgpe_chunk_sizes}" if len(trainer.pgpe_chunk_sizes) > 1 else "")
         if trainer.trainable
         else "",
         total_sim / 1e6,
