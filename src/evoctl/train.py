@@ -4,8 +4,8 @@ Each of the K sections: PPO for 1/K of the budget with the low level fixed (at a
 EvoControl controllers, PGPE generations with the high level frozen at its mean action (optimizing the MLP at
 alpha((k+1)/K), the mixture it runs in next), then the alpha update; a checkpoint after every section. Each
 phase is a jitted scan, or a few in chunks (budget.ppo_chunks, budget.pgpe_chunks); the host only logs,
-checkpoints and evaluates between them. Baselines (pd*, torque*)
-run the same sections without the PGPE phase.
+checkpoints and evaluates between them. Baselines (pd*, torque*) run the same sections without the PGPE
+phase.
 """
 
 from __future__ import annotations
