@@ -95,10 +95,10 @@ def _train(argv: list[str]) -> None:
 
             hydra_cfg = HydraConfig.get()
             sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
-            how = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+            terminated = isinstance(stop, Terminated)
+            how = "terminated (SIGTERM)" if terminated else "interrupted"
             print(_interrupted(Path(hydra_cfg.runtime.output_dir), argv, sweep_dir, how), file=sys.stderr)
-            # the shell's codes for a SIGTERM and a SIGINT
-            raise SystemExit(143 if isinstance(stop, Terminated) else 130) from None
+            raise SystemExit(143 if terminated else 130) from None  # the shell's codes for SIGTERM, SIGINT
 
     sys.argv = ["evoctl train", *argv]
     train_app()

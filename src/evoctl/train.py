@@ -316,6 +316,13 @@ def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dic
     ]
 
 
+def _chunk_return(rows: list[dict]) -> float:
+    """A PPO chunk's mean episode return: each update's mean weighted by its episodes (NaN if none ended)."""
+    ended = [(r["train/return"], r["train/episodes"]) for r in rows if np.isfinite(r["train/return"])]
+    n_ended = sum(n for _, n in ended)
+    return sum(j * n for j, n in ended) / n_ended if n_ended else float("nan")
+
+
 # Metrics that are finite for as long as training is sound: the losses of every PPO update and PGPE's centre
 DIVERGENCE_KEYS = ("train/ppo/policy_loss", "train/ppo/value_loss", "train/pgpe/center_norm")
 
@@ -886,6 +893,25 @@ def _train_in(
                 phase,
             )
 
+    def report_chunk(phase, section, alpha, metrics, per_row, sim, dt, value_of, compiled=False, **fixed):
+        """A jitted chunk's rows into metrics.csv (`_rows` of its metrics, the values `per_row` and the
+        `fixed` ones), the divergence check and the progress line, whose return or fitness is
+        value_of(rows); compiled: the phase was compiled ahead (`_CompiledAhead`)."""
+        base = {
+            "phase": phase,
+            "section": section,
+            "alpha": alpha,
+            "steps_per_s": sim / dt,
+            "wall_s": time.perf_counter() - t_run,
+            "includes_compile": int(progress.includes_compile(phase, sim, compiled)),
+            **fixed,
+        }
+        rows = _rows(metrics, base, per_row)
+        metrics_log.write(rows)
+        check_diverged(rows, phase, section)
+        progress.update(counters["sim_steps"], phase, section, value_of(rows), sim, dt, compiled)
+        stop.check()
+
     with progress:
         for section in range(start, sections):
             stop.check()
@@ -908,33 +934,12 @@ def _train_in(
                 counters["ppo_steps"] += chunk * ppo_batch
                 counters["ppo_sim_steps"] += sim
                 counters["sim_steps"] += sim
-                base = {
-                    "phase": "ppo",
-                    "section": section,
-                    "alpha": alpha_ppo,
-                    "steps_per_s": sim / dt,
-                    "wall_s": time.perf_counter() - t_run,
-                    "includes_compile": int(progress.includes_compile("ppo", sim)),
+                per_row = {
+                    "ppo_steps": ppo_steps,
+                    "sim_steps": sim_steps,
+                    "iteration": int(ppo_state.update_step) - chunk + np.arange(chunk),
                 }
-                rows = _rows(
-                    metrics,
-                    base,
-                    {
-                        "ppo_steps": ppo_steps,
-                        "sim_steps": sim_steps,
-                        "iteration": int(ppo_state.update_step) - chunk + np.arange(chunk),
-                    },
-                )
-                metrics_log.write(rows)
-                check_diverged(rows, "ppo", section)
-                # the chunk's mean episode return: each update's mean weighted by its episodes
-                ended = [
-                    (r["train/return"], r["train/episodes"]) for r in rows if np.isfinite(r["train/return"])
-                ]
-                n_ended = sum(n for _, n in ended)
-                chunk_return = sum(j * n for j, n in ended) / n_ended if n_ended else float("nan")
-                progress.update(counters["sim_steps"], "ppo", section, chunk_return, sim, dt)
-                stop.check()
+                report_chunk("ppo", section, alpha_ppo, metrics, per_row, sim, dt, _chunk_return)
             _fault_injection(f"{section}.ppo")
             pgpe_state = state.pgpe
             if trainer.trainable:
@@ -949,28 +954,24 @@ def _train_in(
                     pgpe_state, metrics = pgpe_phase(pgpe_state, ppo_state, jnp.float32(alpha_pgpe))
                     jax.block_until_ready(pgpe_state)
                     dt = time.perf_counter() - t0
-                    ran_ahead = pgpe_phase.compiled_before_first_call()
                     sim = gens * per_gen
                     iteration = section * cfg.pgpe.generations + done_gens + np.arange(gens)
                     sim_steps = counters["sim_steps"] + per_gen * (np.arange(gens) + 1)
                     done_gens += gens
                     counters["pgpe_sim_steps"] += sim
                     counters["sim_steps"] += sim
-                    base = {
-                        "phase": "pgpe",
-                        "section": section,
-                        "alpha": alpha_pgpe,
-                        "steps_per_s": sim / dt,
-                        "ppo_steps": counters["ppo_steps"],
-                        "wall_s": time.perf_counter() - t_run,
-                        "includes_compile": int(progress.includes_compile("pgpe", sim, ran_ahead)),
-                    }
-                    rows = _rows(metrics, base, {"sim_steps": sim_steps, "iteration": iteration})
-                    metrics_log.write(rows)
-                    check_diverged(rows, "pgpe", section)
-                    fitness = rows[-1]["train/pgpe/mean_fitness"]
-                    progress.update(counters["sim_steps"], "pgpe", section, fitness, sim, dt, ran_ahead)
-                    stop.check()
+                    report_chunk(
+                        "pgpe",
+                        section,
+                        alpha_pgpe,
+                        metrics,
+                        {"sim_steps": sim_steps, "iteration": iteration},
+                        sim,
+                        dt,
+                        lambda rows: rows[-1]["train/pgpe/mean_fitness"],
+                        pgpe_phase.compiled_before_first_call(),
+                        ppo_steps=counters["ppo_steps"],
+                    )
                 ll_params = pgpe.flatten_params(ppo_state.env_state.ll_params)[1](pgpe_state.center)
                 ppo_state = ppo_state.replace(env_state=ppo_state.env_state.replace(ll_params=ll_params))
             state = TrainState(ppo=ppo_state, pgpe=pgpe_state)
