@@ -425,6 +425,47 @@ def test_a_stop_signal_while_deferred_or_discarded_is_raised_at_the_next_safe_po
         signal.signal(signum, outer)
 
 
+_SPINS_IN_XLA = """
+import signal, sys
+import jax, jax.numpy as jnp
+from evoctl import train
+signal.signal(signal.SIGINT, signal.default_int_handler)  # a background suite's children ignore it
+step = lambda c: (c[0] + 1, jnp.sin(c[1]) + 1.0)
+spin = jax.jit(lambda x, n: jax.lax.while_loop(lambda c: c[0] < n, step, (0, x))[1])
+spin(jnp.ones(8), 1).block_until_ready()
+with train._StopSignals(lambda how: f"the stop line: {how}"):
+    print("spinning", file=sys.stderr, flush=True)
+    spin(jnp.ones(8), 2_000_000_000).block_until_ready()  # a minute or more inside one XLA call
+print("returned", file=sys.stderr, flush=True)
+"""
+
+
+def test_a_second_ctrl_c_inside_a_long_xla_call_quits_at_once(tmp_path):
+    """Python runs no handler while the main thread is inside an XLA call that does not return to it (here a
+    loop; in a run, a compilation): the watcher thread says the run stops once XLA returns, and at a second
+    Ctrl-C quits the process with the stop line and status 130."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", _SPINS_IN_XLA],
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        lines = [child.stderr.readline()]
+        assert lines == ["spinning\n"], lines
+        time.sleep(0.3)
+        child.send_signal(signal.SIGINT)
+        lines.append(child.stderr.readline())  # after the watcher's grace
+        assert "Ctrl-C: stopping once XLA returns (a compilation cannot be stopped" in lines[-1], lines
+        second = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        rest = child.communicate(timeout=60)[1]
+    finally:
+        child.kill()
+    assert child.returncode == 130 and time.monotonic() - second < 2 * train._StopSignals.GRACE_S + 5
+    assert rest.splitlines() == ["the stop line: quit at once (Ctrl-C twice)"], rest
+
+
 def test_the_stop_line_names_the_signal_and_the_resume_command(tmp_path):
     """A single run's line (the sweep's: the stopped multirun test); the SIGTERM one end to end below."""
     from evoctl.cli import _interrupted
@@ -458,6 +499,22 @@ def test_a_sigterm_before_the_first_checkpoint_says_how_to_go_on_and_resume_star
     assert len(iterations) == len(set(iterations)) > 0  # the interrupted attempt's rows are gone
     shown, _ = tensorboard_points(run)
     assert len(shown) == len(set(shown))
+
+
+def test_a_ctrl_c_while_a_phase_compiles_ahead_exits_with_its_status_not_an_abort(tmp_path):
+    """The compiling thread, were the interpreter to finalize under it, would abort the process (status 134,
+    "FATAL: exception not rethrown", in one of two runs before the fix): a stopped run leaves at once
+    instead, with the Ctrl-C's line."""
+    run = tmp_path / "run"
+    fault = {
+        "EVOCTL_FAULT_KILL_AFTER_SECTION": "compiling the PGPE phase (2 generations a chunk)",
+        "EVOCTL_FAULT_SIGNAL": "INT",
+    }
+    stopped = evoctl("train", *SMOKE, f"hydra.run.dir={run}", cwd=tmp_path, env_extra=fault)
+    assert stopped.returncode == 130, stopped.stderr[-3000:]
+    assert "FATAL" not in stopped.stderr and "Traceback" not in stopped.stderr
+    assert f"interrupted before its first checkpoint; go on with: evoctl train resume={run}" in stopped.stderr
+    assert checkpoint.complete_steps(run) == []
 
 
 def test_a_run_directory_in_use_is_refused_at_once(tmp_path):

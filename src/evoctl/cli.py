@@ -17,7 +17,9 @@ import shlex
 import shutil
 import sys
 import time
+import traceback
 from pathlib import Path
+from typing import NoReturn
 
 USAGE = """usage: evoctl <command> [args]
 
@@ -88,20 +90,49 @@ def _train(argv: list[str]) -> None:
         enable_compilation_cache()
         from evoctl.train import run_training
 
+        hydra_cfg = HydraConfig.get()
+        sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
+        stop_line = lambda run_dir, how: _interrupted(run_dir, argv, sweep_dir, how)  # noqa: E731
         try:
-            run_training(train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir))
+            run_training(
+                train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir), stop_line=stop_line
+            )
         except KeyboardInterrupt as stop:  # a Ctrl-C, or a SIGTERM (train.Terminated)
             from evoctl.train import Terminated
 
-            hydra_cfg = HydraConfig.get()
-            sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
             terminated = isinstance(stop, Terminated)
             how = "terminated (SIGTERM)" if terminated else "interrupted"
-            print(_interrupted(Path(hydra_cfg.runtime.output_dir), argv, sweep_dir, how), file=sys.stderr)
-            raise SystemExit(143 if terminated else 130) from None  # the shell's codes for SIGTERM, SIGINT
+            print(stop_line(Path(hydra_cfg.runtime.output_dir), how), file=sys.stderr)
+            _exit_now(143 if terminated else 130)  # the shell's codes for SIGTERM, SIGINT
 
     sys.argv = ["evoctl train", *argv]
-    train_app()
+    try:
+        train_app()
+    except BaseException as end:
+        train = sys.modules.get("evoctl.train")  # not imported: nothing compiled
+        if train is not None and train.compiling_ahead():
+            _exit_now(_reported_status(end))
+        raise
+
+
+def _reported_status(end: BaseException) -> int:
+    """The exit status Python gives an uncaught `end`, with its message printed as Python would."""
+    if not isinstance(end, SystemExit):
+        traceback.print_exception(end)
+        return 130 if isinstance(end, KeyboardInterrupt) else 1
+    if end.code is None or isinstance(end.code, int):
+        return end.code or 0
+    print(end.code, file=sys.stderr)
+    return 1
+
+
+def _exit_now(status: int) -> NoReturn:
+    """Leaves without the interpreter's finalization, once a run has closed its files: that would wait for a
+    chunk still running on the device (XLA cannot cancel one: minutes, for a large phase on a CPU), and a
+    phase still being compiled ahead would abort it (`train.compiling_ahead`)."""
+    logging.shutdown()
+    sys.stdout.flush(), sys.stderr.flush()
+    os._exit(status)
 
 
 def _valid_but_for_devices(cfg) -> bool:

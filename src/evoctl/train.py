@@ -24,6 +24,7 @@ import queue
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -338,8 +339,8 @@ FAULT_ENV, FAULT_SIGNAL_ENV = "EVOCTL_FAULT_KILL_AFTER_SECTION", "EVOCTL_FAULT_S
 def _fault_injection(point: str) -> None:
     """For the resume tests: a signal to this process (EVOCTL_FAULT_SIGNAL, default KILL; INT is a Ctrl-C)
     at the point EVOCTL_FAULT_KILL_AFTER_SECTION names: "N", right after section N's checkpoint, "N.ppo",
-    after section N's PPO phase (its metrics written, its checkpoint not), or "N.saving", as checkpoint N
-    starts to be written."""
+    after section N's PPO phase (its metrics written, its checkpoint not), "N.saving", as checkpoint N
+    starts to be written, or "compiling <phase>", as `_CompiledAhead` starts to compile that phase."""
     if os.environ.get(FAULT_ENV) == point:
         os.kill(os.getpid(), signal.Signals[f"SIG{os.environ.get(FAULT_SIGNAL_ENV, 'KILL')}"])
 
@@ -354,31 +355,84 @@ class _StopSignals:
     SIGTERM), as Python does for a Ctrl-C, except while a checkpoint is written (Orbax's save threads then
     fail with a hundred lines of tracebacks): there it is raised when the save is complete, and a second
     signal raises at once. One that Python discards, arriving inside a callback (JAX's GC callback during
-    compilation), is raised at the next `check`. Either is seen only between jitted calls: a phase running
-    on the device finishes first.
+    compilation), is raised at the next `check`.
+    Python runs a handler only between bytecodes of the main thread, so one is not seen while that thread
+    is inside an XLA call that does not return to Python: a compilation (minutes, for a large phase on a
+    CPU), a hung device (waiting for a chunk, `jax.block_until_ready`, does return to it). A watcher thread,
+    woken by the signal itself (`signal.set_wakeup_fd`), sees such a signal go unhandled for GRACE_S: it
+    says the run stops once the call returns, and on a second one it quits the process at once (`os._exit`
+    with the signal's exit status) after `quit_line(how)`, the line naming where the run goes on from; the
+    run's checkpoints are complete or absent, so the work since the last one is all that is lost.
     Only the main thread can hold a handler, and only the defaults are replaced (Python's for SIGINT, the
     system's for SIGTERM): an ignored signal stays ignored, and a launcher's own handler (submitit's) stays.
-    A job of several processes does not defer: a process waiting for the others in the save's collectives
-    while they had stopped would hang."""
+    A job of several processes neither defers nor quits at once: a process waiting for the others in a
+    collective while they had stopped would hang."""
 
     DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+    NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
+    GRACE_S = 1.0  # a handler the main thread has not run by then: it is inside a call
 
-    def __init__(self):
+    def __init__(self, quit_line: Callable[[str], str] | None = None):
         self.requested: type[KeyboardInterrupt] | None = None
         self._deferring, self._previous = False, {}
+        self._handled = 0  # the handler's runs, which the watcher compares with the signals it saw
+        self._quit_line = quit_line or (lambda how: f"evoctl train: {how}")
+        self._wakeup: int | None = None  # the write end of the watcher's pipe
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             for signum, default in self.DEFAULTS.items():
                 if signal.getsignal(signum) is default:
                     self._previous[signum] = signal.signal(signum, self._handle)
+            if self._previous and jax.process_count() == 1:
+                self._start_watcher()
         return self
 
     def __exit__(self, *exc):
         for signum, previous in self._previous.items():
             signal.signal(signum, previous)
+        if self._wakeup is not None:
+            signal.set_wakeup_fd(-1)
+            os.write(self._wakeup, b"\0")  # no signal is 0: the watcher's cue to end
+            os.close(self._wakeup)
+            self._wakeup = None
+
+    def _start_watcher(self) -> None:
+        read, write = os.pipe()
+        os.set_blocking(write, False)  # a full pipe drops a signal's byte rather than block its handler
+        if (theirs := signal.set_wakeup_fd(write, warn_on_full_buffer=False)) != -1:  # an asyncio loop's
+            signal.set_wakeup_fd(theirs)
+            os.close(read), os.close(write)
+            return
+        self._wakeup = write
+        threading.Thread(target=self._watch, args=(read,), name="evoctl-stop-signals", daemon=True).start()
+
+    def _watch(self, read: int) -> None:
+        unanswered = 0  # signals the main thread was too busy to handle
+        with os.fdopen(read, "rb", buffering=0) as pipe:
+            while (data := pipe.read(64)) and 0 not in data:
+                for signum in (s for s in data if s in self._previous):
+                    handled, deadline = self._handled, time.monotonic() + self.GRACE_S
+                    while self._handled == handled and time.monotonic() < deadline:
+                        time.sleep(0.02)
+                    if self._handled != handled or self._wakeup is None:
+                        continue  # handled, or the run has ended
+                    unanswered += 1
+                    name = self.NAMES[signum]
+                    if unanswered == 1:
+                        print(
+                            f"evoctl train: {name}: stopping once XLA returns (a compilation cannot be "
+                            f"stopped midway); {name} again quits at once, losing the work since the last "
+                            "checkpoint",
+                            file=sys.stderr,
+                            flush=True,
+                        )
+                        continue
+                    print(self._quit_line(f"quit at once ({name} twice)"), file=sys.stderr, flush=True)
+                    os._exit(143 if signum == signal.SIGTERM else 130)
 
     def _handle(self, signum, frame):
+        self._handled += 1
         again = self.requested is not None
         self.requested = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
         if not self._deferring or again:
@@ -586,22 +640,26 @@ class _CompiledAhead:
     share one process).
     """
 
+    THREAD = "evoctl-compile"
+
     def __init__(self):
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._work, name="evoctl-compile", daemon=True)
+        self._thread = threading.Thread(target=self._work, name=self.THREAD, daemon=True)
         self._thread.start()
 
     def _work(self) -> None:
         while (job := self._jobs.get()) is not None:
-            lower, future = job
+            name, lower, future = job
             try:
-                future.set_result(lower().compile())
+                lowered = lower()
+                _fault_injection(f"compiling {name}")
+                future.set_result(lowered.compile())
             except BaseException as err:  # handed to the phase's first call
                 future.set_exception(err)
 
     def add(self, name: str, lower: Callable[[], Any], fallback: Callable) -> Callable:
         future: concurrent.futures.Future = concurrent.futures.Future()
-        self._jobs.put((lower, future))
+        self._jobs.put((name, lower, future))
         compiled = None
         waited = True  # the first call found no compiled phase ready, or compiled one itself
 
@@ -628,6 +686,14 @@ class _CompiledAhead:
 
     def close(self) -> None:
         self._jobs.put(None)
+
+
+def compiling_ahead() -> bool:
+    """Whether a phase is still being compiled ahead (`_CompiledAhead`'s daemon thread). If so, the
+    interpreter cannot end normally: that thread, taking the GIL back from XLA after the interpreter began to
+    finalize, is ended inside C++ and the process aborts ("FATAL: exception not rethrown", status 134);
+    cli's exit is then `os._exit`."""
+    return any(t.name == _CompiledAhead.THREAD and t.is_alive() for t in threading.enumerate())
 
 
 def _not_mjx_device_notice(record: logging.LogRecord) -> bool:
@@ -734,17 +800,23 @@ def _lock_wait_s(cfg: TrainConfig) -> float:
 
 
 def run_training(
-    cfg: TrainConfig, run_dir: Path | None = None, on_locked: Callable[[Path], None] | None = None
+    cfg: TrainConfig,
+    run_dir: Path | None = None,
+    on_locked: Callable[[Path], None] | None = None,
+    stop_line: Callable[[Path, str], str] | None = None,
 ) -> dict:
     """Trains (or resumes) one run in `run_dir` (default: Hydra's output dir). Returns the final summary.
-    on_locked(run_dir): called once the run holds its directory (`_only_writer`), before it writes there."""
+    on_locked(run_dir): called once the run holds its directory (`_only_writer`), before it writes there.
+    stop_line(run_dir, how): the line printed where a second stop signal quits at once (`_StopSignals`)."""
     logging.getLogger("absl").setLevel(logging.WARNING)  # Orbax logs every file it writes at INFO
     logging.getLogger().addFilter(_not_mjx_device_notice)
     run_dir = Path(run_dir) if run_dir is not None else _run_dir()
     run_dir.mkdir(parents=True, exist_ok=True)
     # One process alone: the processes of a multi-process job would have to agree on a refusal (else the
     # others wait in their first collective), so those jobs train unguarded.
-    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)), _StopSignals() as stop:
+    stop_line = stop_line or (lambda run_dir, how: f"evoctl train: {how}; go on with: resume={run_dir}")
+    stop_signals = _StopSignals(functools.partial(stop_line, run_dir))
+    with _only_writer(run_dir, jax.process_count() == 1, _lock_wait_s(cfg)), stop_signals as stop:
         return _train_in(cfg, run_dir, stop, on_locked)
 
 
