@@ -1,6 +1,7 @@
 """Runs saved by an older evoctl (checkpoint format 1, before PPO's reward normalization) still restore,
 evaluate and resume as they ran."""
 
+import dataclasses
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -66,6 +67,17 @@ def test_resume_auto_takes_an_older_run_for_the_same_config(tmp_path, key):
     _check_same_run(TrainConfig(), old_run, tmp_path, keys_added_since(saved))
     with pytest.raises(SystemExit, match=f"ppo.{key}=True"):
         _check_same_run(TrainConfig(), old_run, tmp_path, set())
+
+
+def test_resume_auto_takes_a_run_split_into_other_chunks_and_goes_on_with_its_own(tmp_path):
+    """ppo_chunks and pgpe_chunks change only where a run reports (bit for bit: test_evocontrol), so a sweep
+    relaunched after budget=small's ppo_chunks changed from 2 to 3 still resumes; other budget keys do not."""
+    saved = TrainConfig()
+    ours = dataclasses.replace(saved, budget=dataclasses.replace(saved.budget, ppo_chunks=3, pgpe_chunks=2))
+    _check_same_run(ours, saved, tmp_path, set())
+    other = dataclasses.replace(ours, budget=dataclasses.replace(ours.budget, sections=4))
+    with pytest.raises(SystemExit, match=r"\(budget.sections=4 \(saved: 8\)\);"):
+        _check_same_run(other, saved, tmp_path, set())
 
 
 def test_a_format_1_checkpoint_restores_with_the_reward_statistics_from_the_template(tmp_path):

@@ -188,6 +188,7 @@ def test_command_lines_hydra_would_fail_on_or_misread_are_refused_in_one_line_be
         (["~seed", "budget.sections=0"], "~seed: every key of evoctl's config is needed"),
         (["~devices"], "~devices: every key of evoctl's config is needed"),
         (["env=null", "--cfg", "job"], "env=null: env is needed (it cannot be null)"),
+        (["env="], "env=: env is needed (it cannot be empty); the env options: ant,"),  # Hydra's search path
         (["env=[ant,hopper]"], "to sweep them: evoctl train -m env=ant,hopper"),
         (["-m", "seed=0,1", "--cfg", "job"], "-m and --cfg cannot be combined"),
         (["-m", "ppo.learning_rate=interval(0,1)"], "interval() needs a sweeper plugin that samples"),

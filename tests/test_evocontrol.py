@@ -64,6 +64,25 @@ def test_alpha_follows_the_schedule_and_ends_at_zero(evocontrol_run):
     assert flags[("pgpe", 0)] in ({"0"}, {"1"})
 
 
+def test_a_section_at_alpha_1_has_no_pgpe_phase(tmp_path, caplog):
+    """anneal=step with one step over 2 sections: section 0's PGPE would run at alpha 1, where the MLP has no
+    share of the action and every individual scores as the centre; it is left out, of the plan's steps too."""
+    cfg = tiny_config(pop_size=4, rollouts=2, generations=2)
+    cfg = dataclasses.replace(cfg, anneal=AnnealConfig(schedule="step", steps=1))
+    trainer = Trainer(cfg)
+    assert trainer.pgpe_sections == (1,)
+    with caplog.at_level("INFO"):
+        summary = run_training(cfg, tmp_path)
+    assert "(none in section 0: alpha 1 there)" in caplog.text
+    with (tmp_path / "metrics.csv").open() as f:
+        pgpe_rows = [(r["section"], r["alpha"]) for r in csv.DictReader(f) if r["phase"] == "pgpe"]
+    assert pgpe_rows == [("1", "0.0")] * 2
+    assert summary["sim_steps"] == trainer.total_sim_steps()
+    assert summary["pgpe_sim_steps"] == trainer.pgpe_sim_steps_per_section()
+    fixed = dataclasses.replace(cfg, anneal=AnnealConfig(schedule="fixed", value=1.0))
+    assert Trainer(fixed).pgpe_sections == () and Trainer(fixed).total_sim_steps() < trainer.total_sim_steps()
+
+
 COS_FIFTH = 0.5 * (1 + math.cos(math.pi / 5))  # cosine at p = 0.2
 
 

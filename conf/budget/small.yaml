@@ -4,7 +4,7 @@ budget:
   name: small
   hl_steps: 300000
   sections: 8
-  ppo_chunks: 2
+  ppo_chunks: 3          # 15 updates a section: a progress line every 5
   pgpe_chunks: 2         # a progress line every 2 generations
   eval_episodes: 64
 ppo:

@@ -1,4 +1,5 @@
-# High-level PPO: PureJaxRL's hyper-parameters, as in the paper (SPEC §5).
+# High-level PPO: the paper's hyper-parameters (SPEC §5), PureJaxRL's for Brax but for num_envs and
+# num_minibatches (PureJaxRL's example: 2048 and 32).
 learning_rate: 3.0e-4
 num_envs: 1024
 num_steps: 10          # high-level steps per rollout

@@ -287,14 +287,15 @@ def _check_group_choices(argv: list[str]) -> None:
     elsewhere = elsewhere or any(a.lstrip("+").startswith("hydra.searchpath") for a in argv)
     choices = group_choices()
     for arg in argv:
-        key, _, value = arg.partition("=")
+        key, equals, value = arg.partition("=")
         group = key.lstrip("+~")
-        if not value or group not in choices:
+        if not equals or group not in choices or key.startswith("~"):
             continue
         for option in (o.strip().removesuffix(".yaml") for o in value.split(",")):
-            if option == "null":
+            if option in ("null", ""):
+                what = "null" if option else "empty"
                 raise SystemExit(
-                    f"evoctl train: {arg}: {group} is needed (it cannot be null); the {group} options: "
+                    f"evoctl train: {arg}: {group} is needed (it cannot be {what}); the {group} options: "
                     f"{', '.join(choices[group])}"
                 )
             if not elsewhere and _PLAIN_CHOICE.fullmatch(option) and option not in choices[group]:

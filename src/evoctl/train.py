@@ -175,6 +175,14 @@ class Trainer:
         """The PD share; the baselines have no MLP and ignore it, and are run at 1."""
         return self.cfg.anneal.alpha(progress) if self.trainable else 1.0
 
+    @functools.cached_property
+    def pgpe_sections(self) -> tuple[int, ...]:
+        """The sections with a PGPE phase: those whose alpha leaves the MLP a share of the action. At alpha 1
+        (`anneal=step`'s first plateau, `anneal=fixed value=1`) every individual would score as the centre,
+        and the phase would spend its rollouts to skip every generation (`pgpe.tell`)."""
+        sections = self.cfg.budget.sections
+        return tuple(k for k in range(sections) if self.trainable and self.alpha((k + 1) / sections) < 1)
+
     def init(self, key: jax.Array) -> TrainState:
         key_ppo, key_ll, key_pgpe = jax.random.split(key, 3)
         ppo_state = self.ppo.init(key_ppo)
@@ -224,7 +232,7 @@ class Trainer:
     def total_sim_steps(self) -> int:
         """The simulator steps of the whole run: every section's PPO updates, and its PGPE phase if any."""
         ppo = self.updates_per_section * self.cfg.ppo.batch_size * self.bilevel.substeps
-        return self.cfg.budget.sections * (ppo + self.trainable * self.pgpe_sim_steps_per_section())
+        return self.cfg.budget.sections * ppo + len(self.pgpe_sections) * self.pgpe_sim_steps_per_section()
 
 
 def environment_info() -> dict:
@@ -315,6 +323,14 @@ def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dic
         {**base, **{k: float(v[i]) for k, v in metrics.items()}, **{k: v[i] for k, v in per_row.items()}}
         for i in range(n)
     ]
+
+
+def _sections_without_pgpe(trainer: Trainer) -> str:
+    """The plan line's note of the sections at alpha 1, which have no PGPE phase (`Trainer.pgpe_sections`)."""
+    skipped = [k for k in range(trainer.cfg.budget.sections) if k not in trainer.pgpe_sections]
+    if not skipped:
+        return ""
+    return f" (none in section{'s' * (len(skipped) > 1)} {', '.join(map(str, skipped))}: alpha 1 there)"
 
 
 def _chunk_return(rows: list[dict]) -> float:
@@ -472,9 +488,9 @@ def long_on_cpu_warning(total_sim: int, backend: str) -> str | None:
         return None
     return (
         f"JAX runs on the CPU here, and this run steps the simulator {total_sim / 1e6:.0f} M times: MJX on "
-        "2 CPU cores steps reacher about 0.35 M times a second at 256 envs and hopper about 5 k, so this "
-        "takes hours, or days for a contact-rich env; budget=small or budget=smoke suit a CPU, the paper's "
-        "budget a GPU"
+        "2 CPU cores steps reacher1d about 0.3 M times a second at 256 envs, reacher 35-250 k (as the "
+        "states it visits go) and hopper about 5 k, so this takes hours, or days for a contact-rich env; "
+        "budget=small or budget=smoke suit a CPU, the paper's budget a GPU"
     )
 
 
@@ -539,11 +555,15 @@ def _restore_or_explain(
         ) from None
 
 
+# Keys that split a run into jitted calls without changing what it computes (bit for bit, tested)
+REPORTING_KEYS = {"budget.ppo_chunks", "budget.pgpe_chunks"}
+
+
 def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: set[str]) -> None:
     """resume=auto continues the run in its directory only if it is this config's run (but for `devices`,
-    this machine's, and the `added` keys, which an older run could not have saved): else stops, naming the
-    keys that differ."""
-    differ = _config_differences(cfg, saved, "saved", skip=added)
+    this machine's, the `added` keys, which an older run could not have saved, and REPORTING_KEYS, which
+    it goes on with as saved): else stops, naming the keys that differ."""
+    differ = _config_differences(cfg, saved, "saved", skip=added | REPORTING_KEYS)
     if differ:
         raise SystemExit(
             f"evoctl train: resume=auto: {run_dir} holds a run of another config "
@@ -901,7 +921,7 @@ def _train_in(
     ahead = _CompiledAhead()
     ppo_shape, pgpe_shape = _abstract(state.ppo), _abstract(state.pgpe)
     pgpe_phases = {}  # a chunk's generations -> the PGPE phase of that length
-    if trainer.trainable and start < sections:
+    if any(k >= start for k in trainer.pgpe_sections):
         for gens in dict.fromkeys(trainer.pgpe_chunk_sizes):
             pgpe_phases[gens] = ahead.add(
                 f"the PGPE phase ({gens} generations a chunk)",
@@ -937,6 +957,7 @@ def _train_in(
         substeps,
         f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens"
         + (f" in chunks of {trainer.pgpe_chunk_sizes}" if len(trainer.pgpe_chunk_sizes) > 1 else "")
+        + _sections_without_pgpe(trainer)
         if trainer.trainable
         else "",
         total_sim / 1e6,
@@ -1014,7 +1035,7 @@ def _train_in(
                 report_chunk("ppo", section, alpha_ppo, metrics, per_row, sim, dt, _chunk_return)
             _fault_injection(f"{section}.ppo")
             pgpe_state = state.pgpe
-            if trainer.trainable:
+            if section in trainer.pgpe_sections:
                 alpha_pgpe = trainer.alpha((section + 1) / sections)
                 per_gen = trainer.pgpe_sim_steps_per_section() // cfg.pgpe.generations
                 done_gens = 0

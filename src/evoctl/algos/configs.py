@@ -12,7 +12,8 @@ CENTER_OPTIMIZER_NAMES = ("adam", "clipup", "sgd")
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters; defaults are PureJaxRL's for Brax continuous control.
+    """PPO hyperparameters; defaults are the paper's (SPEC §5), which it calls PureJaxRL's: those of
+    PureJaxRL's Brax example but for 1024 envs and 8 minibatches (PureJaxRL's: 2048 and 32).
 
     normalize_obs and normalize_reward are PureJaxRL's NORMALIZE_ENV (up to when statistics update):
     observations standardized by their running statistics, rewards divided by the running standard
@@ -120,7 +121,6 @@ class PGPEConfig:
             "center_lr",
             "stdev_lr",
             "init_stdev",
-            "stdev_max_change",
             "adam_epsilon",
             "clipup_max_speed",
             "center_lr_decay_coef",  # the rate is center_lr * coef**k: a negative one flips its sign
@@ -128,6 +128,8 @@ class PGPEConfig:
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"pgpe.{name}={value!r}: must be > 0")
+        if not 0 < self.stdev_max_change < 1:  # a stdev may shrink by this fraction a generation: 1 ends at 0
+            raise ValueError(f"pgpe.stdev_max_change={self.stdev_max_change!r}: must be in (0, 1)")
         if self.optimizer not in CENTER_OPTIMIZER_NAMES:
             raise ValueError(
                 f"pgpe.optimizer={self.optimizer!r}: must be one of {sorted(CENTER_OPTIMIZER_NAMES)}"
