@@ -10,7 +10,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from evoctl.catalog import LOWLEVEL_NAMES  # noqa: E402
+from evoctl.catalog import LOWLEVEL_NAMES, LOWLEVEL_OPTIONS  # noqa: E402
+from evoctl.config import EnvConfig, LowLevelConfig, TrainConfig  # noqa: E402
 from evoctl.controllers import (  # noqa: E402
     CONTROLLERS,
     ControllerState,
@@ -19,6 +20,7 @@ from evoctl.controllers import (  # noqa: E402
     build_controller,
     compute_pd_torque,
     controller_names,
+    controller_options,
     make_controller,
 )
 from evoctl.envs import SIM_DT, SUBSTEPS, make_env  # noqa: E402
@@ -66,6 +68,62 @@ def test_registry_holds_the_ten_controllers_of_the_spec():
         assert controller.substeps == (1 if name == "torque_500hz" else SUBSTEPS)
         params = controller.init(jax.random.key(0))
         assert (params == {}) != controller.trainable
+
+
+def test_the_config_offers_each_controller_its_own_options_but_the_timing():
+    """What `lowlevel.<option>=` may set (checked before JAX loads) is what each class takes, less the
+    fields the bi-level timing fixes."""
+    for name in CONTROLLERS:
+        timing = {"substeps", "sim_dt"}
+        assert LOWLEVEL_OPTIONS[name] == tuple(o for o in controller_options(name) if o not in timing), name
+
+
+@pytest.mark.parametrize(
+    "name, options, check",
+    [
+        ("mlp", {"hidden_sizes": [16, 8], "out_init_scale": 0.5}, lambda c: c.hidden_sizes == (16, 8)),
+        ("pd_delta", {"max_delta": 0.1}, lambda c: c.max_delta == (0.1,)),
+        ("pd_velocity", {"max_velocity": 3.0}, lambda c: c.max_velocity == (3.0,)),
+        ("pd_kp", {"kp_scale_min": 0.5, "kp_scale_max": 4.0}, lambda c: c.kp_scale_max == 4.0),
+    ],
+)
+def test_lowlevel_options_of_the_config_reach_the_controller(name, options, check):
+    from evoctl.train import Trainer
+
+    cfg = TrainConfig(env=EnvConfig(name="reacher1d"), lowlevel=LowLevelConfig(name=name, **options))
+    controller = Trainer(cfg).bilevel.controller
+    assert check(controller), controller
+    if name == "mlp":  # reacher1d: 1 joint; the first layer takes [hl action, obs]
+        params = controller.init(jax.random.key(0))
+        kernels = [leaf.shape for leaf in jax.tree.leaves(params) if leaf.ndim == 2]
+        assert [k[1] for k in kernels] == [16, 8, 1]
+
+
+@pytest.mark.parametrize(
+    "name, options, message",
+    [
+        (
+            "pd",
+            {"max_delta": 0.1},
+            "lowlevel=pd has no such option (it has none); max_delta is an option of pd_delta",
+        ),
+        (
+            "pd_kp",
+            {"hidden_sizes": (8,)},
+            "its options: kp_scale_min, kp_scale_max); hidden_sizes is an option of mlp,",
+        ),
+        ("mlp", {"hidden_sizes": ()}, "lowlevel.hidden_sizes=[]: must be one or more positive ints"),
+        ("mlp", {"hidden_sizes": (8, 0)}, "lowlevel.hidden_sizes=[8, 0]: must be one or more positive ints"),
+        ("mlp", {"out_init_scale": -1.0}, "lowlevel.out_init_scale=-1.0: must be >= 0"),
+        ("pd_delta", {"max_delta": 0.0}, "lowlevel.max_delta=0.0: must be > 0"),
+        ("pd_kp", {"kp_scale_min": 1.0}, "lowlevel.kp_scale_min=1.0: must be in (0, 1)"),
+        ("pd_kp", {"kp_scale_max": 0.5}, "lowlevel.kp_scale_max=0.5: must be > 1"),
+    ],
+)
+def test_a_lowlevel_option_out_of_place_or_range_is_refused_by_the_config(name, options, message):
+    with pytest.raises(ValueError) as info:
+        LowLevelConfig(name=name, **options)
+    assert message in str(info.value)
 
 
 def test_unknown_name_and_option_list_the_valid_ones(env):

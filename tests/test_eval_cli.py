@@ -568,6 +568,17 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
     assert scores.compute_method_returns(episodes)["n_seeds"].tolist() == [2]  # seeds, not directories
 
 
+def test_a_low_level_option_labels_a_variant_unless_set_to_the_controllers_default():
+    mlp = lambda **options: TrainConfig(lowlevel=LowLevelConfig("mlp", **options))
+    runs = [(Path("a"), mlp()), (Path("b"), mlp(hidden_sizes=(64, 64))), (Path("c"), mlp(hidden_sizes=(16,)))]
+    assert method_labels(runs) == {
+        Path("a"): "mlp{lowlevel.hidden_sizes=None}",  # the default's: [64, 64]
+        Path("b"): "mlp{lowlevel.hidden_sizes=None}",
+        Path("c"): "mlp{lowlevel.hidden_sizes=[16]}",
+    }
+    assert _training_identity(runs[0][1]) == _training_identity(runs[1][1])
+
+
 def test_runs_on_one_env_with_other_options_are_rows_of_their_own():
     """Another episode length or force threshold is another task: its own row and J_random, not pooled.
     A row names the options set away from the env's defaults, whatever else is evaluated with it."""

@@ -100,6 +100,8 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
             "lowlevel=null: lowlevel is needed (it cannot be null); the lowlevel options: mlp",
         ),
         (["++resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
+        (["lowlevel=pd", "lowlevel.max_delta=0.1"], "lowlevel=pd has no such option (it has none); max_delta"),
+        (["lowlevel.hidden_sizes=[64,0]"], "lowlevel.hidden_sizes=[64, 0]: must be one or more positive ints"),
     ],
 )
 def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message):

@@ -94,6 +94,48 @@ LOWLEVEL_NAMES = (
 )
 
 
+# What `lowlevel.<option>=` may set for each controller: its class's fields but those the timing fixes
+# (`substeps`, `sim_dt`); None, the default of each, is the controller's own (tests check the two match).
+_MLP_OPTIONS = ("hidden_sizes", "out_init_scale")
+LOWLEVEL_OPTIONS: dict[str, tuple[str, ...]] = {
+    "pd": (),
+    "pd_delta": ("max_delta",),
+    "pd_velocity": ("max_velocity",),
+    "pd_kp": ("kp_scale_min", "kp_scale_max"),
+    "torque": (),
+    "torque_500hz": (),
+    **dict.fromkeys(("mlp", "mlp_joint", "mlp_error", "mlp_target"), _MLP_OPTIONS),
+}
+
+
+def check_lowlevel_options(name: str, options: dict) -> None:
+    """Raises ValueError for an option `name`'s controller does not take, or a value out of its range."""
+    own = LOWLEVEL_OPTIONS[name]
+    for key in options:
+        if key not in own:
+            theirs = [n for n, keys in LOWLEVEL_OPTIONS.items() if key in keys]
+            what = f"its options: {', '.join(own)}" if own else "it has none"
+            raise ValueError(
+                f"lowlevel.{key}: lowlevel={name} has no such option ({what}); {key} is an option of "
+                f"{', '.join(theirs)}"
+            )
+    sizes = options.get("hidden_sizes")
+    if sizes is not None and (
+        not sizes or any(isinstance(s, bool) or not isinstance(s, int) or s <= 0 for s in sizes)
+    ):
+        raise ValueError(f"lowlevel.hidden_sizes={list(sizes)!r}: must be one or more positive ints")
+    limits = {
+        "out_init_scale": (lambda v: v >= 0, ">= 0"),
+        "max_delta": (lambda v: v > 0, "> 0"),
+        "max_velocity": (lambda v: v > 0, "> 0"),
+        "kp_scale_min": (lambda v: 0 < v < 1, "in (0, 1): the stiffness scale at action -1 (1 at action 0)"),
+        "kp_scale_max": (lambda v: v > 1, "> 1: the stiffness scale at action +1 (1 at action 0)"),
+    }
+    for key, (ok, allowed) in limits.items():
+        if options.get(key) is not None and not ok(options[key]):
+            raise ValueError(f"lowlevel.{key}={options[key]!r}: must be {allowed}")
+
+
 def env_names() -> list[str]:
     return sorted(ENV_OPTIONS)
 

@@ -19,7 +19,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from evoctl.algos.configs import PGPEConfig, PPOConfig
-from evoctl.catalog import LOWLEVEL_NAMES, SUBSTEPS, make_options
+from evoctl.catalog import LOWLEVEL_NAMES, SUBSTEPS, check_lowlevel_options, make_options
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
 SEED_LIMIT = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits (without x64): seed and seed + 2**32 alias
@@ -50,13 +50,36 @@ class EnvConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LowLevelConfig:
-    """The low-level controller (SPEC §4): `name` from `evoctl.controllers.CONTROLLERS`."""
+    """The low-level controller (SPEC §4): `name` from `evoctl.controllers.CONTROLLERS`, and the options its
+    class takes (`catalog.LOWLEVEL_OPTIONS`); None is the controller's own default [ours]:
+    hidden_sizes, out_init_scale: the MLP's hidden layers ([64, 64]) and its output layer's orthogonal
+        init scale (0.01: the MLP starts near zero torque), for mlp, mlp_joint, mlp_error, mlp_target;
+    max_delta: pd_delta's largest target step, rad (or m) per joint (a quarter of each joint's range span);
+    max_velocity: pd_velocity's largest target velocity, per joint per s (one range span a second);
+    kp_scale_min, kp_scale_max: pd_kp's stiffness scale at action -1 and +1 (0.1 and 2; 1 at action 0).
+    """
 
     name: str = "mlp"
+    hidden_sizes: tuple[int, ...] | None = None
+    out_init_scale: float | None = None
+    max_delta: float | None = None
+    max_velocity: float | None = None
+    kp_scale_min: float | None = None
+    kp_scale_max: float | None = None
 
     def __post_init__(self):
         if self.name not in LOWLEVEL_NAMES:
             raise ValueError(f"unknown lowlevel {self.name!r}; valid: {', '.join(sorted(LOWLEVEL_NAMES))}")
+        if self.hidden_sizes is not None:
+            object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
+        check_lowlevel_options(self.name, self.overrides)
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """The options set (not None), as the controller's class takes them."""
+        fields = dataclasses.asdict(self)
+        fields.pop("name")
+        return {k: v for k, v in fields.items() if v is not None}
 
 
 @dataclasses.dataclass(frozen=True)

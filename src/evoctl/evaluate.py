@@ -469,10 +469,14 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     the anneal's (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
     from evoctl.controllers import CONTROLLERS
 
-    trains = CONTROLLERS[cfg.lowlevel.name].func.trainable  # a partial of the controller class
-    unread = ("env.", "anneal.") + (() if trains else ("pgpe.",))
+    controller = CONTROLLERS[cfg.lowlevel.name].func  # a partial of the controller class
+    unread = ("env.", "anneal.") + (() if controller.trainable else ("pgpe.",))
     untrained = {*RUN_ONLY_FIELDS, *(f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS)}
-    keys = flat_keys(to_dict(cfg))
+    # a low-level option set to the controller's own default is the default's training (as an env's is)
+    defaults = {f.name: f.default for f in dataclasses.fields(controller)}
+    options = {k: v for k, v in cfg.lowlevel.overrides.items() if v != defaults.get(k, dataclasses.MISSING)}
+    lowlevel = dataclasses.replace(cfg.lowlevel, **{**dict.fromkeys(cfg.lowlevel.overrides), **options})
+    keys = flat_keys(to_dict(dataclasses.replace(cfg, lowlevel=lowlevel)))
     return {k: v for k, v in keys.items() if k not in untrained and not k.startswith(unread)}
 
 

@@ -127,7 +127,7 @@ class Trainer:
     @functools.cached_property
     def bilevel(self) -> BiLevelEnv:
         env = make_env(self.cfg.env.name, **self.cfg.env.overrides)
-        return BiLevelEnv(env, make_controller(self.cfg.lowlevel.name, env))
+        return BiLevelEnv(env, make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides))
 
     @functools.cached_property
     def vec_env(self) -> VecBiLevelEnv:
