@@ -114,10 +114,11 @@ def test_lowlevel_options_of_the_config_reach_the_controller(name, options, chec
         ),
         ("mlp", {"hidden_sizes": ()}, "lowlevel.hidden_sizes=[]: must be one or more positive ints"),
         ("mlp", {"hidden_sizes": (8, 0)}, "lowlevel.hidden_sizes=[8, 0]: must be one or more positive ints"),
-        ("mlp", {"out_init_scale": -1.0}, "lowlevel.out_init_scale=-1.0: must be >= 0"),
-        ("pd_delta", {"max_delta": 0.0}, "lowlevel.max_delta=0.0: must be > 0"),
-        ("pd_kp", {"kp_scale_min": 1.0}, "lowlevel.kp_scale_min=1.0: must be in (0, 1)"),
-        ("pd_kp", {"kp_scale_max": 0.5}, "lowlevel.kp_scale_max=0.5: must be > 1"),
+        ("mlp", {"out_init_scale": -1.0}, "lowlevel.out_init_scale=-1.0: must be a number >= 0"),
+        ("pd_delta", {"max_delta": 0.0}, "lowlevel.max_delta=0.0: must be a number > 0"),
+        ("pd_kp", {"kp_scale_min": 1.0}, "lowlevel.kp_scale_min=1.0: must be a number in (0, 1)"),
+        ("pd_kp", {"kp_scale_max": 0.5}, "lowlevel.kp_scale_max=0.5: must be a number > 1"),
+        ("pd_delta", {"max_delta": (0.1, 0.2)}, "lowlevel.max_delta=(0.1, 0.2): must be a number > 0"),
     ],
 )
 def test_a_lowlevel_option_out_of_place_or_range_is_refused_by_the_config(name, options, message):

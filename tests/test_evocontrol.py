@@ -25,7 +25,14 @@ from evoctl.config import (
     register_schemas,
     to_train_config,
 )
-from evoctl.train import Trainer, _abstract, _CompiledAhead, long_on_cpu_warning, run_training
+from evoctl.train import (
+    Trainer,
+    _abstract,
+    _CompiledAhead,
+    check_new_run,
+    long_on_cpu_warning,
+    run_training,
+)
 
 
 def tiny_config(lowlevel="mlp", anneal="linear", **pgpe_kwargs):
@@ -81,6 +88,16 @@ def test_a_section_at_alpha_1_has_no_pgpe_phase(tmp_path, caplog):
     assert summary["pgpe_sim_steps"] == trainer.pgpe_sim_steps_per_section()
     fixed = dataclasses.replace(cfg, anneal=AnnealConfig(schedule="fixed", value=1.0))
     assert Trainer(fixed).pgpe_sections == () and Trainer(fixed).total_sim_steps() < trainer.total_sim_steps()
+
+
+def test_a_new_run_is_refused_a_stdev_max_change_a_saved_one_resumes_with(tmp_path):
+    """pgpe.stdev_max_change >= 1 lets a stdev reach 0 in one generation: refused for a new run, before it
+    writes a file; the config itself still builds, so a run saved with it resumes and evaluates."""
+    cfg = tiny_config(stdev_max_change=1.0)
+    with pytest.raises(SystemExit, match=r"pgpe.stdev_max_change=1.0: must be < 1 for a new run"):
+        run_training(cfg, tmp_path / "new")
+    assert not (tmp_path / "new" / "config.yaml").exists()
+    check_new_run(tiny_config(stdev_max_change=0.999))
 
 
 COS_FIFTH = 0.5 * (1 + math.cos(math.pi / 5))  # cosine at p = 0.2

@@ -141,8 +141,7 @@ def test_orbax_round_trip_is_bitwise_and_resumes_exactly(tmp_path):
         ("adam_epsilon", 0.0),
         ("clipup_max_speed", -1.0),
         ("center_lr_decay_coef", -1.0),
-        ("stdev_max_change", 0.0),
-        ("stdev_max_change", 1.0),  # a stdev could shrink to 0 in one generation, and PGPE stop searching
+        ("stdev_max_change", 0.0),  # >= 1 is refused for a new run: test_evocontrol
     ],
 )
 def test_config_rejects_invalid_values(field, value):

@@ -100,8 +100,8 @@ def tensorboard_points(run_dir: Path) -> tuple[list[tuple[str, int]], int]:
             "lowlevel=null: lowlevel is needed (it cannot be null); the lowlevel options: mlp",
         ),
         (["++resume=/nonexistent/run"], "resume=/nonexistent/run: no such directory"),
-        (["lowlevel=pd", "lowlevel.max_delta=0.1"], "lowlevel=pd has no such option (it has none); max_delta"),
-        (["lowlevel.hidden_sizes=[64,0]"], "lowlevel.hidden_sizes=[64, 0]: must be one or more positive ints"),
+        (["lowlevel=pd", "lowlevel.max_delta=0.1"], "lowlevel=pd has no such option (it has none)"),
+        (["lowlevel.hidden_sizes=[64,0]"], "lowlevel.hidden_sizes=[64, 0]: must be one or more positive"),
     ],
 )
 def test_bad_input_fails_early_with_a_clear_message(tmp_path, overrides, message):
@@ -458,14 +458,14 @@ def test_a_second_ctrl_c_inside_a_long_xla_call_quits_at_once(tmp_path):
         time.sleep(0.3)
         child.send_signal(signal.SIGINT)
         lines.append(child.stderr.readline())  # after the watcher's grace
-        assert "Ctrl-C: stopping once XLA returns (a compilation cannot be stopped" in lines[-1], lines
+        assert "Ctrl-C: the run stops once the call it is in returns (XLA cannot stop" in lines[-1], lines
         second = time.monotonic()
         child.send_signal(signal.SIGINT)
         rest = child.communicate(timeout=60)[1]
     finally:
         child.kill()
     assert child.returncode == 130 and time.monotonic() - second < 2 * train._StopSignals.GRACE_S + 5
-    assert rest.splitlines() == ["the stop line: quit at once (Ctrl-C twice)"], rest
+    assert rest.splitlines() == ["the stop line: quit at once (a second Ctrl-C)"], rest
 
 
 def test_the_stop_line_names_the_signal_and_the_resume_command(tmp_path):

@@ -132,8 +132,10 @@ def check_lowlevel_options(name: str, options: dict) -> None:
         "kp_scale_max": (lambda v: v > 1, "> 1: the stiffness scale at action +1 (1 at action 0)"),
     }
     for key, (ok, allowed) in limits.items():
-        if options.get(key) is not None and not ok(options[key]):
-            raise ValueError(f"lowlevel.{key}={options[key]!r}: must be {allowed}")
+        value = options.get(key)
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if value is not None and not (number and ok(value)):
+            raise ValueError(f"lowlevel.{key}={value!r}: must be a number {allowed}")
 
 
 def env_names() -> list[str]:

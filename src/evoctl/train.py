@@ -229,10 +229,12 @@ class Trainer:
         c = self.cfg
         return c.pgpe.pop_size * c.pgpe.rollouts * c.env.episode_sim_steps * c.pgpe.generations
 
-    def total_sim_steps(self) -> int:
-        """The simulator steps of the whole run: every section's PPO updates, and its PGPE phase if any."""
+    def total_sim_steps(self, start: int = 0) -> int:
+        """The simulator steps of the whole run (from section `start` on): every section's PPO updates, and
+        its PGPE phase if any."""
         ppo = self.updates_per_section * self.cfg.ppo.batch_size * self.bilevel.substeps
-        return self.cfg.budget.sections * ppo + len(self.pgpe_sections) * self.pgpe_sim_steps_per_section()
+        pgpe_phases = sum(k >= start for k in self.pgpe_sections)
+        return (self.cfg.budget.sections - start) * ppo + pgpe_phases * self.pgpe_sim_steps_per_section()
 
 
 def environment_info() -> dict:
@@ -310,7 +312,9 @@ class MetricsLog:
         self.tb.flush()
 
     def close(self) -> None:
+        """Writes what TensorBoard's thread still holds; once (a stop closes it too: `_StopSignals`)."""
         if self.enabled:
+            self.enabled = False
             self.tb.close()
 
 
@@ -386,14 +390,17 @@ class _StopSignals:
 
     DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
     NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
-    GRACE_S = 1.0  # a handler the main thread has not run by then: it is inside a call
+    GRACE_S = 1.0  # a signal whose handler the main thread has not run by then: that thread is inside a call
 
     def __init__(self, quit_line: Callable[[str], str] | None = None):
         self.requested: type[KeyboardInterrupt] | None = None
         self._deferring, self._previous = False, {}
-        self._handled = 0  # the handler's runs, which the watcher compares with the signals it saw
+        self._handled = 0  # the handler's runs, which the watcher compares with the stop signals it saw
         self._quit_line = quit_line or (lambda how: f"evoctl train: {how}")
         self._wakeup: int | None = None  # the write end of the watcher's pipe
+        # what the run must close however it ends (TensorBoard's queue): at the context's exit, and before
+        # the watcher quits
+        self.closers: list[Callable[[], None]] = []
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -408,10 +415,16 @@ class _StopSignals:
         for signum, previous in self._previous.items():
             signal.signal(signum, previous)
         if self._wakeup is not None:
-            signal.set_wakeup_fd(-1)
-            os.write(self._wakeup, b"\0")  # no signal is 0: the watcher's cue to end
-            os.close(self._wakeup)
-            self._wakeup = None
+            wakeup, self._wakeup = self._wakeup, None
+            if (current := signal.set_wakeup_fd(-1)) != wakeup:  # one set during the run: theirs
+                signal.set_wakeup_fd(current)
+            try:
+                with contextlib.suppress(BlockingIOError):  # a full pipe: the close is the cue
+                    os.write(wakeup, b"\0")  # no signal is 0: the watcher's cue to end
+            finally:
+                os.close(wakeup)
+        for close in self.closers:
+            close()
 
     def _start_watcher(self) -> None:
         read, write = os.pipe()
@@ -424,28 +437,51 @@ class _StopSignals:
         threading.Thread(target=self._watch, args=(read,), name="evoctl-stop-signals", daemon=True).start()
 
     def _watch(self, read: int) -> None:
-        unanswered = 0  # signals the main thread was too busy to handle
+        seen = unanswered = 0  # the stop signals seen; those the main thread did not handle in time
         with os.fdopen(read, "rb", buffering=0) as pipe:
             while (data := pipe.read(64)) and 0 not in data:
                 for signum in (s for s in data if s in self._previous):
-                    handled, deadline = self._handled, time.monotonic() + self.GRACE_S
-                    while self._handled == handled and time.monotonic() < deadline:
+                    seen += 1
+                    deadline = time.monotonic() + self.GRACE_S
+                    while self._handled < seen and time.monotonic() < deadline and self._wakeup is not None:
                         time.sleep(0.02)
-                    if self._handled != handled or self._wakeup is None:
+                    if self._handled >= seen or self._wakeup is None:
                         continue  # handled, or the run has ended
                     unanswered += 1
-                    name = self.NAMES[signum]
                     if unanswered == 1:
-                        print(
-                            f"evoctl train: {name}: stopping once XLA returns (a compilation cannot be "
-                            f"stopped midway); {name} again quits at once, losing the work since the last "
-                            "checkpoint",
-                            file=sys.stderr,
-                            flush=True,
-                        )
-                        continue
-                    print(self._quit_line(f"quit at once ({name} twice)"), file=sys.stderr, flush=True)
-                    os._exit(143 if signum == signal.SIGTERM else 130)
+                        self._note(signum)
+                    else:
+                        self._quit(signum)
+
+    def _note(self, signum: int) -> None:
+        name = self.NAMES[signum]
+        until = (
+            "the checkpoint being written is complete"
+            if self._deferring
+            else "the call it is in returns (XLA cannot stop a compilation or a transfer midway)"
+        )
+        print(
+            f"evoctl train: {name}: the run stops once {until}; {name} again quits at once, losing the "
+            "work since the last checkpoint",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def _quit(self, signum: int) -> None:
+        how = f"quit at once (a second {self.NAMES[signum]})"
+        line = f"evoctl train: {how}"
+        try:
+            for close in self.closers:
+                close()
+            line = self._quit_line(how)
+        except BaseException as err:  # the quit itself must not fail
+            line += f" ({type(err).__name__} while closing the run: {err})"
+        finally:
+            with contextlib.suppress(Exception):
+                if sys.__stderr__ is not None and sys.__stderr__.isatty():
+                    sys.__stderr__.write("\x1b[?25h\n")  # the cursor a live progress bar hid
+                print(line, file=sys.stderr, flush=True)
+            os._exit(143 if signum == signal.SIGTERM else 130)
 
     def _handle(self, signum, frame):
         self._handled += 1
@@ -619,6 +655,16 @@ def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
             raise SystemExit(f"evoctl train: checkpoint {step} of {run_dir} was {err}") from None
         _check_checkpoint_config(saved, meta, run_dir, step)
     return meta
+
+
+def check_new_run(cfg: TrainConfig) -> None:
+    """What a new run is refused for that a saved one is not (it resumes and evaluates as it ran): values
+    found to break training after runs had been saved with them."""
+    if cfg.pgpe.stdev_max_change >= 1:  # a stdev may shrink by this fraction a generation
+        raise SystemExit(
+            f"evoctl train: invalid config: pgpe.stdev_max_change={cfg.pgpe.stdev_max_change!r}: must be < 1 "
+            "for a new run (at 1 a stdev can reach 0 in one generation, and PGPE stop searching)"
+        )
 
 
 def _config_differences(
@@ -872,6 +918,8 @@ def _train_in(
             f"resume={run_dir} (or resume=auto), or choose another hydra.run.dir (in a sweep: "
             "hydra.sweep.dir or hydra.sweep.subdir)"
         )
+    if not resuming:
+        check_new_run(cfg)
     try:
         sharding.make_train_mesh(cfg)  # its batch sizes on this machine's devices, before it writes a file
     except ValueError as err:
@@ -889,8 +937,10 @@ def _train_in(
     sections = cfg.budget.sections
     substeps = trainer.bilevel.substeps
     ppo_batch = cfg.ppo.batch_size
-    total_sim = trainer.total_sim_steps()
-    done = meta["counters"]["sim_steps"] if start and meta is not None else 0  # a resume: what is left
+    done = meta["counters"]["sim_steps"] if start and meta is not None else 0
+    # a resume: what is left, counted from its sections (the counters of a run saved before a rule that
+    # changed the count, as `pgpe_sections`, would not subtract)
+    total_sim = done + trainer.total_sim_steps(start)
     if warning := long_on_cpu_warning(total_sim - done, jax.default_backend()):
         log.warning(warning)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
@@ -909,11 +959,12 @@ def _train_in(
     # before the first checkpoint starts over at 0; on an empty tb/ it purges nothing.
     purge = counters["sim_steps"] + 1
     metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
+    stop.closers.append(metrics_log.close)
     progress = ProgressReporter(
         total_sim,
         done=counters["sim_steps"],
         title=f"{cfg.env.name}/{cfg.lowlevel.name}",
-        phases=("ppo", "pgpe") if trainer.trainable else ("ppo",),
+        phases=("ppo", "pgpe") if any(k >= start for k in trainer.pgpe_sections) else ("ppo",),
     )
     final_alpha = jnp.float32(trainer.alpha(1.0))
     final_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM)

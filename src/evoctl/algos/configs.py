@@ -121,6 +121,7 @@ class PGPEConfig:
             "center_lr",
             "stdev_lr",
             "init_stdev",
+            "stdev_max_change",  # < 1 too, for a new run: `train.check_new_run`
             "adam_epsilon",
             "clipup_max_speed",
             "center_lr_decay_coef",  # the rate is center_lr * coef**k: a negative one flips its sign
@@ -128,8 +129,6 @@ class PGPEConfig:
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"pgpe.{name}={value!r}: must be > 0")
-        if not 0 < self.stdev_max_change < 1:  # a stdev may shrink by this fraction a generation: 1 ends at 0
-            raise ValueError(f"pgpe.stdev_max_change={self.stdev_max_change!r}: must be in (0, 1)")
         if self.optimizer not in CENTER_OPTIMIZER_NAMES:
             raise ValueError(
                 f"pgpe.optimizer={self.optimizer!r}: must be one of {sorted(CENTER_OPTIMIZER_NAMES)}"
