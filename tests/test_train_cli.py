@@ -491,6 +491,10 @@ def test_a_sigterm_before_the_first_checkpoint_says_how_to_go_on_and_resume_star
     hint = f"terminated (SIGTERM) before its first checkpoint; go on with: evoctl train resume={run}"
     assert hint in stopped.stderr
     assert checkpoint.complete_steps(run) == [] and "ppo,0," in (run / "metrics.csv").read_text()
+    # TensorBoard's writer closed on the way out: every metric of metrics.csv is on disk
+    rows = pd.read_csv(run / "metrics.csv")
+    logged = {(key, int(step)) for key in rows if "/" in key for step in rows.sim_steps[rows[key].notna()]}
+    assert set(tensorboard_points(run)[0]) == logged and logged
 
     resumed = evoctl("train", f"resume={run}", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
