@@ -73,8 +73,8 @@ def test_registry_holds_the_ten_controllers_of_the_spec():
 def test_the_config_offers_each_controller_its_own_options_but_the_timing():
     """What `lowlevel.<option>=` may set (checked before JAX loads) is what each class takes, less the
     fields the bi-level timing fixes."""
+    timing = {"substeps", "sim_dt"}
     for name in CONTROLLERS:
-        timing = {"substeps", "sim_dt"}
         assert LOWLEVEL_OPTIONS[name] == tuple(o for o in controller_options(name) if o not in timing), name
 
 

@@ -43,9 +43,14 @@ class EnvConfig:
 
     @property
     def overrides(self) -> dict[str, Any]:
-        fields = dataclasses.asdict(self)
-        fields.pop("name")
-        return {k: v for k, v in fields.items() if v is not None}
+        return _options_set(self)
+
+
+def _options_set(group: Any) -> dict[str, Any]:
+    """A config group's fields but `name` that are set (not None): what the thing it names is built with."""
+    fields = dataclasses.asdict(group)
+    fields.pop("name")
+    return {k: v for k, v in fields.items() if v is not None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,9 +82,7 @@ class LowLevelConfig:
     @property
     def overrides(self) -> dict[str, Any]:
         """The options set (not None), as the controller's class takes them."""
-        fields = dataclasses.asdict(self)
-        fields.pop("name")
-        return {k: v for k, v in fields.items() if v is not None}
+        return _options_set(self)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -474,9 +474,12 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     untrained = {*RUN_ONLY_FIELDS, *(f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS)}
     # a low-level option set to the controller's own default is the default's training (as an env's is)
     defaults = {f.name: f.default for f in dataclasses.fields(controller)}
-    options = {k: v for k, v in cfg.lowlevel.overrides.items() if v != defaults.get(k, dataclasses.MISSING)}
-    lowlevel = dataclasses.replace(cfg.lowlevel, **{**dict.fromkeys(cfg.lowlevel.overrides), **options})
-    keys = flat_keys(to_dict(dataclasses.replace(cfg, lowlevel=lowlevel)))
+    at_default = {
+        k: None for k, v in cfg.lowlevel.overrides.items() if v == defaults.get(k, dataclasses.MISSING)
+    }
+    keys = flat_keys(
+        to_dict(dataclasses.replace(cfg, lowlevel=dataclasses.replace(cfg.lowlevel, **at_default)))
+    )
     return {k: v for k, v in keys.items() if k not in untrained and not k.startswith(unread)}
 
 

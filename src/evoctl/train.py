@@ -180,8 +180,10 @@ class Trainer:
         """The sections with a PGPE phase: those whose alpha leaves the MLP a share of the action. At alpha 1
         (`anneal=step`'s first plateau, `anneal=fixed value=1`) every individual would score as the centre,
         and the phase would spend its rollouts to skip every generation (`pgpe.tell`)."""
+        if not self.trainable:
+            return ()
         sections = self.cfg.budget.sections
-        return tuple(k for k in range(sections) if self.trainable and self.alpha((k + 1) / sections) < 1)
+        return tuple(k for k in range(sections) if self.alpha((k + 1) / sections) < 1)
 
     def init(self, key: jax.Array) -> TrainState:
         key_ppo, key_ll, key_pgpe = jax.random.split(key, 3)
@@ -940,8 +942,10 @@ def _train_in(
     done = meta["counters"]["sim_steps"] if start and meta is not None else 0
     # a resume: what is left, counted from its sections (the counters of a run saved before a rule that
     # changed the count, as `pgpe_sections`, would not subtract)
-    total_sim = done + trainer.total_sim_steps(start)
-    if warning := long_on_cpu_warning(total_sim - done, jax.default_backend()):
+    left = trainer.total_sim_steps(start)
+    total_sim = done + left
+    pgpe_left = any(k >= start for k in trainer.pgpe_sections)
+    if warning := long_on_cpu_warning(left, jax.default_backend()):
         log.warning(warning)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
@@ -964,7 +968,7 @@ def _train_in(
         total_sim,
         done=counters["sim_steps"],
         title=f"{cfg.env.name}/{cfg.lowlevel.name}",
-        phases=("ppo", "pgpe") if any(k >= start for k in trainer.pgpe_sections) else ("ppo",),
+        phases=("ppo", "pgpe") if pgpe_left else ("ppo",),
     )
     final_alpha = jnp.float32(trainer.alpha(1.0))
     final_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM)
@@ -972,7 +976,7 @@ def _train_in(
     ahead = _CompiledAhead()
     ppo_shape, pgpe_shape = _abstract(state.ppo), _abstract(state.pgpe)
     pgpe_phases = {}  # a chunk's generations -> the PGPE phase of that length
-    if any(k >= start for k in trainer.pgpe_sections):
+    if pgpe_left:
         for gens in dict.fromkeys(trainer.pgpe_chunk_sizes):
             pgpe_phases[gens] = ahead.add(
                 f"the PGPE phase ({gens} generations a chunk)",
