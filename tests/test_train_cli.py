@@ -428,7 +428,7 @@ def test_a_stop_signal_while_deferred_or_discarded_is_raised_at_the_next_safe_po
 
 
 _SPINS_IN_XLA = """
-import signal, sys
+import os, signal, sys, time
 import jax, jax.numpy as jnp
 from evoctl import train
 signal.signal(signal.SIGINT, signal.default_int_handler)  # a background suite's children ignore it
@@ -436,6 +436,12 @@ step = lambda c: (c[0] + 1, jnp.sin(c[1]) + 1.0)
 spin = jax.jit(lambda x, n: jax.lax.while_loop(lambda c: c[0] < n, step, (0, x))[1])
 spin(jnp.ones(8), 1).block_until_ready()
 with train._StopSignals(lambda how: f"the stop line: {how}"):
+    if "dropped" in sys.argv:  # a first Ctrl-C handled inside a callback, which discarded its raise
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)  # the handler runs here and raises; the watcher reads the signal
+        except KeyboardInterrupt:
+            time.sleep(0.2)
     print("spinning", file=sys.stderr, flush=True)
     spin(jnp.ones(8), 2_000_000_000).block_until_ready()  # a minute or more inside one XLA call
 print("returned", file=sys.stderr, flush=True)
@@ -465,6 +471,28 @@ def test_a_second_ctrl_c_inside_a_long_xla_call_quits_at_once(tmp_path):
     finally:
         child.kill()
     assert child.returncode == 130 and time.monotonic() - second < 2 * train._StopSignals.GRACE_S + 5
+    assert rest.splitlines() == ["the stop line: quit at once (a second Ctrl-C)"], rest
+
+
+def test_a_ctrl_c_after_one_whose_raise_was_discarded_quits_at_once(tmp_path):
+    """A first Ctrl-C handled inside a JAX callback (its KeyboardInterrupt discarded) while the main thread
+    stays in a compilation: the second, unanswered, quits at once rather than only printing the note (which
+    left a third Ctrl-C to quit)."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", _SPINS_IN_XLA, "dropped"],
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert child.stderr.readline() == "spinning\n"
+        time.sleep(0.3)
+        second = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        rest = child.communicate(timeout=60)[1]
+    finally:
+        child.kill()
+    assert child.returncode == 130 and time.monotonic() - second < train._StopSignals.GRACE_S + 5
     assert rest.splitlines() == ["the stop line: quit at once (a second Ctrl-C)"], rest
 
 

@@ -382,7 +382,8 @@ class _StopSignals:
     is inside an XLA call that does not return to Python: a compilation (minutes, for a large phase on a
     CPU), a hung device (waiting for a chunk, `jax.block_until_ready`, does return to it). A watcher thread,
     woken by the signal itself (`signal.set_wakeup_fd`), sees such a signal go unhandled for GRACE_S: it
-    says the run stops once the call returns, and on a second one it quits the process at once (`os._exit`
+    says the run stops once the call returns, and on a second one (or on the first it sees unhandled after one
+    whose raise was discarded) it quits the process at once (`os._exit`
     with the signal's exit status) after `quit_line(how)`, the line naming where the run goes on from; the
     run's checkpoints are complete or absent, so the work since the last one is all that is lost.
     Only the main thread can hold a handler, and only the defaults are replaced (Python's for SIGINT, the
@@ -450,7 +451,9 @@ class _StopSignals:
                     if self._handled >= seen or self._wakeup is None:
                         continue  # handled, or the run has ended
                     unanswered += 1
-                    if unanswered == 1:
+                    # a second stop signal quits: the first may have been unanswered, or handled but its raise
+                    # discarded (inside a callback) while the main thread stayed in its call
+                    if unanswered == 1 and self.requested is None:
                         self._note(signum)
                     else:
                         self._quit(signum)
