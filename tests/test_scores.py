@@ -52,18 +52,54 @@ def test_ci_is_students_t_and_contains_the_mean():
     assert low < mean < high
 
 
-def test_the_pooled_ci_is_students_t_over_the_episodes():
-    """summary.csv's return_ci_*: t at n - 1 degrees of freedom over the pooled episodes of all seeds, so a
-    few episodes are not given the normal's interval (17% too narrow at 8)."""
+def test_the_pooled_ci_is_students_t_over_the_episodes_of_one_seed():
+    """summary.csv's return_ci_* with one seed: t at n - 1 degrees of freedom over its episodes, so a few
+    episodes are not given the normal's interval (17% too narrow at 8)."""
     x = [1.0, 2.0, 4.0, 8.0, 16.0, 3.0, 5.0, 7.0]
-    method_returns = scores.compute_method_returns(
-        make_episodes({("ant", "pd", 0): x[:4], ("ant", "pd", 1): x[4:]})
-    )
+    row = scores.compute_method_returns(make_episodes({("ant", "pd", 0): x})).iloc[0]
     half = scipy.stats.t.ppf(0.975, 7) * np.std(x, ddof=1) / np.sqrt(8)
-    row = method_returns.iloc[0]
-    assert (row["return_ci_low"], row["return_ci_high"]) == pytest.approx(
-        (np.mean(x) - half, np.mean(x) + half)
+    assert (row["mean_return"], row["return_ci_low"], row["return_ci_high"]) == pytest.approx(
+        (np.mean(x), np.mean(x) - half, np.mean(x) + half)
     )
+
+
+def test_the_pooled_ci_clusters_the_seeds_rollouts_by_their_start_state():
+    """Seeds meet the same start states: their rollouts of one episode are not independent samples. The
+    pooled CI is Student's t over the episodes' means across seeds (t at episodes - 1), not over the
+    seeds × episodes values, which would be sqrt(seeds) times narrower where the seeds agree."""
+    x = np.array([1.0, 2.0, 4.0, 8.0, 16.0, 3.0, 5.0, 7.0])
+    row = scores.compute_method_returns(
+        make_episodes({("ant", "pd", 0): list(x[:4]), ("ant", "pd", 1): list(x[4:])})
+    ).iloc[0]
+    by_episode = (x[:4] + x[4:]) / 2
+    half = scipy.stats.t.ppf(0.975, 3) * np.std(by_episode, ddof=1) / np.sqrt(4)
+    assert (row["mean_return"], row["return_ci_low"], row["return_ci_high"]) == pytest.approx(
+        (x.mean(), x.mean() - half, x.mean() + half)
+    )
+    # three seeds that return the same on every start know no more of the starts than one seed does
+    one = scores.compute_method_returns(make_episodes({("ant", "pd", 0): list(x)})).iloc[0]
+    same = scores.compute_method_returns(make_episodes({("ant", "pd", s): list(x) for s in range(3)})).iloc[0]
+    assert (same["return_ci_low"], same["return_ci_high"]) == pytest.approx(
+        (one["return_ci_low"], one["return_ci_high"])
+    )
+
+
+def test_the_pooled_ci_is_the_cluster_robust_one_where_seeds_miss_episodes():
+    """A seed with a non-finite episode: the pooled mean weighs every finite rollout alike, and the variance
+    is the cluster-robust G/(G-1) · sum of squared cluster sums of residuals / n^2."""
+    x = np.array([1.0, 2.0, 4.0, 8.0, 16.0, 3.0, 5.0, 7.0])
+    seed1 = [16.0, np.nan, 5.0, 7.0]
+    mean, low, high = scores.compute_pooled_ci(list(x[:4]) + seed1, [0, 1, 2, 3] * 2)
+    finite = np.array([1.0, 2.0, 4.0, 8.0, 16.0, 5.0, 7.0])
+    residual = finite - finite.mean()
+    sums = np.array(
+        [residual[0] + residual[4], residual[1], residual[2] + residual[5], residual[3] + residual[6]]
+    )
+    half = scipy.stats.t.ppf(0.975, 3) * np.sqrt(4 / 3 * np.sum(sums**2) / 7**2)
+    assert (mean, low, high) == pytest.approx((finite.mean(), finite.mean() - half, finite.mean() + half))
+    assert all(math.isnan(v) for v in scores.compute_pooled_ci([np.nan], [0]))
+    assert scores.compute_pooled_ci([1.0, 3.0], [0, 0])[0] == 2.0  # one start state: no spread to tell
+    assert math.isnan(scores.compute_pooled_ci([1.0, 3.0], [0, 0])[1])
 
 
 def test_ci_of_one_value_has_no_width_and_nans_are_left_out():
@@ -112,9 +148,9 @@ def test_summary_columns_scores_and_cis(episodes):
     assert (summary["normalized_score"] < summary["score_ci_high"]).all()
     # the score's mean and CI are those of the pooled per-episode normalized scores
     for row in summary.itertuples():
-        mine = episodes[(episodes["env"] == row.env) & (episodes["method"] == row.method)]["return"]
-        per_episode = scores.compute_normalized(mine, row.random_return, row.best_baseline_return)
-        expected = scores.compute_ci(per_episode)
+        mine = episodes[(episodes["env"] == row.env) & (episodes["method"] == row.method)]
+        per_episode = scores.compute_normalized(mine["return"], row.random_return, row.best_baseline_return)
+        expected = scores.compute_pooled_ci(per_episode, mine["episode"])
         np.testing.assert_allclose(
             (row.normalized_score, row.score_ci_low, row.score_ci_high), expected, rtol=1e-12
         )

@@ -222,6 +222,48 @@ def test_sigkill_and_resume_ends_bitwise_equal_to_the_uninterrupted_run(tmp_path
     assert sorted(shown_resumed) == sorted(shown_full) and written > len(shown_full)
 
 
+_COUNTS_MAPPINGS = """
+from pathlib import Path
+
+from hydra.experimental.callback import Callback
+
+
+class Mappings(Callback):
+    def __init__(self, out):
+        self.out = Path(out)
+
+    def on_job_end(self, config, job_return, **kwargs):  # after evoctl's task function has returned
+        with self.out.open("a") as f:
+            f.write(f"{len(Path('/proc/self/maps').read_text().splitlines())}\\n")
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/maps").is_file(), reason="counts Linux's memory mappings")
+def test_a_sweeps_jobs_do_not_pile_up_their_compiled_code(tmp_path):
+    """A sweep's jobs share one process; on a CPU each compiled executable holds memory mappings of its own,
+    and a sweep of 25 jobs kept every job's (2,400 a job at `small`) until Linux's limit of 65,530 killed it.
+    After each job evoctl drops them: the count after a job is the count after the first."""
+    (tmp_path / "counts_mappings.py").write_text(_COUNTS_MAPPINGS)
+    counts = tmp_path / "mappings.txt"
+    path = os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH")) if p)
+    swept = evoctl(
+        "train",
+        "-m",
+        *SMOKE,
+        "lowlevel=pd",
+        "seed=0,1,2",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        "+hydra.callbacks.mappings._target_=counts_mappings.Mappings",
+        f"+hydra.callbacks.mappings.out={counts}",
+        cwd=tmp_path,
+        env_extra={"PYTHONPATH": path},
+    )
+    assert swept.returncode == 0, swept.stderr[-3000:]
+    after = [int(line) for line in counts.read_text().split()]
+    assert len(after) == 3 and max(after) - after[0] < 500, after  # kept: about +2,350 a job here
+
+
 @pytest.mark.slow
 def test_a_stopped_multirun_relaunched_with_resume_auto_ends_with_two_complete_runs(tmp_path):
     sweep = tmp_path / "sweep"

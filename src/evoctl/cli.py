@@ -104,6 +104,8 @@ def _train(argv: list[str]) -> None:
             how = "terminated (SIGTERM)" if terminated else "interrupted"
             print(stop_line(Path(hydra_cfg.runtime.output_dir), how), file=sys.stderr)
             _exit_now(143 if terminated else 130)  # the shell's codes for SIGTERM, SIGINT
+        finally:
+            _release_compiled()
 
     sys.argv = ["evoctl train", *argv]
     try:
@@ -113,6 +115,22 @@ def _train(argv: list[str]) -> None:
         if train is not None and train.compiling_ahead():
             _exit_now(_reported_status(end))
         raise
+
+
+def _release_compiled() -> None:
+    """Drops the run's compiled executables, so that a sweep's jobs (one process under Hydra's basic launcher)
+    do not pile them up: on a CPU each holds its own mappings of JIT code, and a sweep of 25 `small` jobs
+    exhausted Linux's 65,530 (vm.max_map_count: "LLVM ERROR: Unable to allocate section memory", the
+    process killed). The persistent compilation cache keeps the next job's compile short."""
+    import gc
+
+    import jax
+
+    from evoctl import train
+
+    if not train.compiling_ahead():  # a stop while a phase compiles ahead: the process is about to leave
+        jax.clear_caches()
+        gc.collect()
 
 
 def _reported_status(end: BaseException) -> int:

@@ -712,7 +712,15 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                     )
         references = scores.compute_references(method_returns, random, fixed)
         for env in references.loc[references["best_baseline_return"].isna(), "env"] if fixed is None else ():
-            log.warning("%s: no non-EvoControl method was evaluated, so J_best and its scores are n/a", env)
+            baselines = method_returns[
+                (method_returns["env"] == env) & ~method_returns["method"].map(scores.is_evocontrol)
+            ]
+            why = (
+                f"every episode of its baselines ({', '.join(baselines['method'])}) has a non-finite return"
+                if len(baselines)
+                else "no non-EvoControl method was evaluated"
+            )
+            log.warning("%s: %s, so J_best and its scores are n/a (reference= can give them)", env, why)
         if fixed is not None:  # J_best is the reference's, but differences.csv compares this call's episodes
             own = scores.compute_best_baselines(method_returns)
             for env in own.loc[own["best_baseline_method"] == "", "env"]:

@@ -99,8 +99,9 @@ def method_order(methods) -> list[str]:
 
 def compute_ci(values) -> tuple[float, float, float]:
     """(mean, low, high) of the 95% CI of the mean of `values` [n], Student's t with n - 1 degrees of freedom
-    (every CI of evoctl's: the pooled episodes, where n may be a few, the seeds and the curves' runs, where
-    the normal's 1.96 would understate the spread: t is 12.7 for two); NaNs are ignored.
+    (every CI of evoctl's: the seeds, the curves' runs and the paired episodes, where the normal's 1.96 would
+    understate the spread with a few: t is 12.7 for two; the pooled rollouts' is `compute_pooled_ci`); NaNs
+    are ignored.
 
     With fewer than two values the spread is unknown and low = high = NaN.
     """
@@ -117,6 +118,34 @@ def compute_ci(values) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
+def compute_pooled_ci(values, episodes) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of the pooled `values` [n] (every seed's rollouts) and its 95% CI with
+    the rollouts clustered by their evaluation episode `episodes` [n] **[ours]**. Every training seed meets
+    the same start states, so a hard start lowers every seed's return on it: the seeds' rollouts of one
+    episode are not independent, and Student's t over the n values as if they were covers less than 95%
+    (about 76% with three seeds whose returns mostly follow the start). The standard error is the
+    cluster-robust one over the G episodes with a finite value,
+        Var = G / (G - 1) · sum_g (sum_{i in g} (x_i - mean))^2 / n^2,
+    with t at G - 1 degrees of freedom: with one seed exactly `compute_ci`'s interval; with every episode
+    seen by each seed, Student's t over the episodes' means across seeds (as differences.csv's paired CI).
+    NaNs are ignored; with fewer than two episodes low = high = NaN."""
+    x = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(x)
+    x, groups = x[keep], np.asarray(episodes)[keep]
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    _, cluster = np.unique(groups, return_inverse=True)
+    sums = np.bincount(cluster, weights=x - mean)
+    if sums.size < 2:
+        return mean, math.nan, math.nan
+    import scipy.stats  # (see `compute_ci`)
+
+    variance = sums.size / (sums.size - 1) * float(np.sum(sums**2)) / x.size**2
+    half = float(scipy.stats.t.ppf(0.975, sums.size - 1)) * math.sqrt(variance)
+    return mean, mean - half, mean + half
+
+
 def compute_normalized(returns, random_return, best_return):
     """R = 100 (J - J_random) / (J_best - J_random), elementwise; NaN where J_best == J_random (undefined)."""
     j, j_random, j_best = (np.asarray(a, dtype=np.float64) for a in (returns, random_return, best_return))
@@ -127,14 +156,14 @@ def compute_normalized(returns, random_return, best_return):
 
 def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     """Per (env, method): n_seeds (distinct training seeds), n_seeds_scored (those with a finite episode),
-    n_unfinished (runs whose checkpoint is before
-    the end of their budget), n_episodes (finite returns), the mean return with its CI over the pooled
-    episodes (the paper's) and its CI over the seeds (Student's t over each seed's mean return, NaN for one
-    seed: the spread a rerun with other seeds shows, which the pooled one does not see), and the mean safety
+    n_unfinished (runs whose checkpoint is before the end of their budget), n_episodes (finite returns), the
+    mean return over the pooled episodes (the paper's) with its CI (`compute_pooled_ci`: clustered by start
+    state) and its CI over the seeds (Student's t over each seed's mean return, NaN for one seed: the spread
+    a rerun with other seeds shows, which the pooled one does not see), and the mean safety
     violations per episode (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
-        mean, low, high = compute_ci(group["return"])
+        mean, low, high = compute_pooled_ci(group["return"], group["episode"])
         finite = group[np.isfinite(group["return"].to_numpy(np.float64))]
         seed_means = finite.groupby("seed")["return"].mean()
         _, seed_low, seed_high = compute_ci(seed_means)
@@ -761,7 +790,7 @@ def format_table(
         "",
         "R = 100 (J − J_random) / (J_best − J_random): 0 = uniformly random torques at every simulator step, "
         "100 = the best non-EvoControl method on that environment. Mean over all evaluation episodes of all "
-        "seeds ± the 95% CI half-width (Student's t over the pooled episodes)."
+        "seeds ± the 95% CI half-width (Student's t, the seeds' rollouts of one start state as one sample)."
         + (
             " Under the envs: each method's mean of its scores over the envs and interquartile mean (IQM: "
             "the mean of the middle half of its runs' scores, a run being one seed on one env), with 95% "
