@@ -484,6 +484,23 @@ def test_unfinished_runs_are_counted_and_marked_in_the_table(episodes):
     assert len(notes) == 1 and notes[0].endswith("(unfinished): ant/mlp 1 run.")
 
 
+def test_the_table_notes_the_methods_with_non_finite_episodes(episodes):
+    """A policy that blows the simulation up on some starts is scored on the others: table.md says so, with
+    the count out of seeds × episodes, and says nothing where every episode is finite."""
+    episodes = episodes[episodes["method"] != "mlp[none]"].copy()
+    blown = (episodes["env"] == "hopper") & (episodes["method"] == "torque") & (episodes["episode"] < 2)
+    episodes.loc[blown & (episodes["seed"] == 0), "return"] = np.nan
+    episodes.loc[blown & (episodes["seed"] == 2), "return"] = np.inf
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 40.0})
+    )
+    table = scores.format_table(summary, episodes_per_run=16)
+    notes = [line for line in table.splitlines() if "non-finite" in line]
+    assert len(notes) == 1 and "and CIs: hopper/torque 4 of 48 episodes. A policy" in notes[0], notes
+    assert "non-finite" not in scores.format_table(summary[summary["env"] == "ant"], episodes_per_run=16)
+
+
 def test_learning_curves_pool_runs_on_the_union_of_their_steps_without_extrapolating():
     def metrics(steps, returns):
         rows = [("ppo", s, r) for s, r in zip(steps, returns, strict=True)] + [("pgpe", 99, -1e9)]

@@ -588,7 +588,7 @@ def write_outputs(
     differences.to_csv(args.out / "differences.csv", index=False)
     at = "" if args.checkpoint is None else f", checkpoint {args.checkpoint} of each run"
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed}{at})"
-    table = scores.format_table(summary, title, args.reference, origin, differences, aggregate)
+    table = scores.format_table(summary, title, args.reference, origin, differences, aggregate, args.episodes)
     hidden = {
         label: keys for label, keys in (variants or {}).items() if any(f"{k}=" not in label for k in keys)
     }

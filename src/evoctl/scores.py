@@ -377,6 +377,15 @@ def _unfinished_counts(summary: pd.DataFrame) -> str:
     )
 
 
+def _non_finite_counts(summary: pd.DataFrame, episodes_per_run: int) -> str:
+    """`ant/mlp 12 of 384 episodes, ...` for the rows of summary with non-finite episodes ("" if none)."""
+    total = summary["n_seeds"] * episodes_per_run
+    rows = summary.assign(total=total, lost=total - summary["n_episodes"])
+    return ", ".join(
+        f"{r.env}/{r.method} {r.lost} of {r.total} episodes" for r in rows[rows["lost"] > 0].itertuples()
+    )
+
+
 def reversed_references(references: pd.DataFrame) -> pd.DataFrame:
     """The rows (env, random_return, best_baseline_return...) where J_best <= J_random: no baseline beats
     random torques, so R reverses the order of the returns (or is undefined, at equality)."""
@@ -767,6 +776,7 @@ def format_table(
     reference_origin: dict | None = None,
     differences: pd.DataFrame | None = None,
     aggregate: pd.DataFrame | None = None,
+    episodes_per_run: int | None = None,
 ) -> str:
     """table.md: envs as rows, methods as columns (baselines, then EvoControl), `score ± CI half-width`;
     the best of each row in bold, like the paper's Table 3: the highest return (which is the highest score,
@@ -774,7 +784,8 @@ def format_table(
     J_random and J_best came from, named under the table with, where known (`reference_origin`), the
     episodes and seed of the evaluation that wrote it; differences: `compute_differences`' frame, shown
     after the scores' tables where it has rows; aggregate: `aggregate_scores`' frame, its mean and IQM
-    rows under the envs' (with two envs or more)."""
+    rows under the envs' (with two envs or more); episodes_per_run: each checkpoint's evaluation episodes,
+    to note the methods some of whose episodes went non-finite (left out of their means)."""
     methods = method_order(summary["method"])
     envs = env_order(summary["env"])
     cells = summary.set_index(["env", "method"])
@@ -805,9 +816,10 @@ def format_table(
             [
                 "",
                 "Over training seeds: R of the mean of the seeds' mean returns ± its 95% CI half-width "
-                "(Student's t; in brackets, the seeds with a finite episode). The pooled CI above counts "
-                "every episode as independent and does not see how much seeds differ; this one is what a "
-                "rerun with other seeds would vary by, and is wide with few seeds.",
+                "(Student's t; in brackets, the seeds with a finite episode). The pooled CI above is about "
+                "these seeds (how their returns spread over the start states) and does not see how much "
+                "seeds differ; this one is what a rerun with other seeds would vary by, and is wide with "
+                "few seeds.",
                 "",
                 *_score_table(cells, envs, methods, seeds=True),
             ]
@@ -846,6 +858,16 @@ def format_table(
                 f"budget (unfinished): {_unfinished_counts(summary)}.",
             ]
             if (summary["n_unfinished"] > 0).any()
+            else []
+        ),
+        *(
+            [
+                "",
+                "Episodes whose return went non-finite (the simulation blew up) are left out of the means "
+                f"and CIs: {lost}. A policy is then scored on the starts it survived; compare n_episodes "
+                "(summary.csv) and each run's count in episodes.csv.",
+            ]
+            if episodes_per_run and (lost := _non_finite_counts(summary, episodes_per_run))
             else []
         ),
         *(
