@@ -462,6 +462,11 @@ def test_safety_violations_are_averaged_per_method_and_tabled_for_safety_tasks_o
         "| safety_reacher | 0.00 | 2.50 |",
     ]
     assert len(lines) == at + 5  # ant has none: not in it
+    # an episode whose return went non-finite is out of the violation rate as it is out of the mean return
+    mlp = (episodes["env"] == "safety_reacher") & (episodes["method"] == "mlp")
+    episodes.loc[mlp & (episodes["episode"] == 1), "return"] = np.nan
+    rates = scores.compute_method_returns(episodes).set_index(["env", "method"])["mean_violations"]
+    assert rates[("safety_reacher", "mlp")] == 1.0
 
 
 def test_unfinished_runs_are_counted_and_marked_in_the_table(episodes):

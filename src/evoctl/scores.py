@@ -160,7 +160,7 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     mean return over the pooled episodes (the paper's) with its CI (`compute_pooled_ci`: clustered by start
     state) and its CI over the seeds (Student's t over each seed's mean return, NaN for one seed: the spread
     a rerun with other seeds shows, which the pooled one does not see), and the mean safety
-    violations per episode (0 on the tasks without)."""
+    violations per episode over the same finite episodes (0 on the tasks without)."""
     rows = []
     for (env, method), group in episodes.groupby(["env", "method"], sort=True):
         mean, low, high = compute_pooled_ci(group["return"], group["episode"])
@@ -181,10 +181,17 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
                 "return_ci_high": high,
                 "return_seed_ci_low": seed_low,
                 "return_seed_ci_high": seed_high,
-                "mean_violations": float(np.nanmean(group["violations"].to_numpy(np.float64))),
+                # over the episodes the mean return counts (a blown-up episode's count is no violation rate)
+                "mean_violations": _mean_or_nan(finite["violations"]),
             }
         )
     return pd.DataFrame(rows, columns=list(METHOD_RETURN_COLUMNS))
+
+
+def _mean_or_nan(values: pd.Series) -> float:
+    x = values.to_numpy(np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else math.nan
 
 
 def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.DataFrame:
