@@ -70,3 +70,15 @@ def test_a_resumed_metrics_csv_of_an_older_evoctl_keeps_its_rows_under_todays_co
         ("0", "10", ""),
         ("1", "20", "1"),
     ]
+
+
+def test_versions_json_records_the_commit_the_process_started_with(monkeypatch):
+    """A sweep's jobs share one process, so each records the code it loaded: git is asked once a process,
+    and a commit made in the checkout during the sweep does not reach its later jobs' versions.json."""
+    from evoctl import train
+
+    first = train.environment_info()
+    monkeypatch.setattr(train.subprocess, "run", lambda *a, **k: (_ for _ in ()).throw(AssertionError(a)))
+    later = train.environment_info()  # git would fail the test if it were asked again
+    assert (later["git_commit"], later["git_dirty"]) == (first["git_commit"], first["git_dirty"])
+    assert first["git_commit"] is None or len(first["git_commit"]) == 40

@@ -128,7 +128,10 @@ def _release_compiled() -> None:
 
     from evoctl import train
 
-    if not train.compiling_ahead():  # a stop while a phase compiles ahead: the process is about to leave
+    if train.compiling_ahead():  # a phase still compiles in its thread: clearing under it is not safe
+        logging.getLogger(__name__).debug("a phase still compiles ahead: its job's executables are kept")
+        return
+    with contextlib.suppress(Exception):  # never in the place of the run's own end
         jax.clear_caches()
         gc.collect()
 

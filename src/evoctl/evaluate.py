@@ -671,7 +671,10 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
             args.out,
         )
         if args.episodes == 1:
-            log.warning("episodes=1: a run's one episode has no spread, so a method of one seed gets no CI")
+            log.warning(
+                "episodes=1: one start state has no spread, so no method gets a pooled CI (the CI over seeds "
+                "needs two seeds or more)"
+            )
         origin = reference_origin(args.reference) if args.reference is not None else None
         if origin is not None and (origin["episodes"], origin["seed"]) != (args.episodes, args.seed):
             log.warning(

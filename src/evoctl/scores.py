@@ -188,6 +188,10 @@ def compute_method_returns(episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(METHOD_RETURN_COLUMNS))
 
 
+def _violations(rate: float) -> str:
+    return f"{rate:.2f}" if math.isfinite(rate) else "n/a"  # n/a: no finite episode
+
+
 def _mean_or_nan(values: pd.Series) -> float:
     x = values.to_numpy(np.float64)
     x = x[np.isfinite(x)]
@@ -922,6 +926,6 @@ def format_table(
         lines += ["| Environment | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
         for env in unsafe:
             row = cells.loc[env]
-            cols = [f"{row.loc[m, 'mean_violations']:.2f}" if m in row.index else "—" for m in methods]
+            cols = [_violations(row.loc[m, "mean_violations"]) if m in row.index else "—" for m in methods]
             lines.append(f"| {env} | " + " | ".join(cols) + " |")
     return "\n".join(lines) + "\n"

@@ -19,6 +19,7 @@ import functools
 import importlib.metadata
 import json
 import logging
+import math
 import os
 import queue
 import signal
@@ -239,6 +240,21 @@ class Trainer:
         return (self.cfg.budget.sections - start) * ppo + pgpe_phases * self.pgpe_sim_steps_per_section()
 
 
+@functools.cache
+def _source_commit() -> tuple[str | None, bool | None]:
+    """The git commit of evoctl's source and whether its checkout had changes (None outside a checkout), read
+    once a process: a sweep's jobs run in one process on the code it loaded, which is what each job records
+    even if the checkout moves on meanwhile."""
+    source = Path(__file__).resolve().parent
+    try:
+        git = lambda *args: subprocess.run(  # noqa: E731
+            ["git", "-C", str(source), *args], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        return git("rev-parse", "HEAD") or None, bool(git("status", "--porcelain"))
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+
+
 def environment_info() -> dict:
     """Package versions, git commit of evoctl's source (None outside a checkout), devices."""
     versions = {}
@@ -247,24 +263,7 @@ def environment_info() -> dict:
             versions[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             versions[name] = None
-    try:
-        source = Path(__file__).resolve().parent
-        commit = (
-            subprocess.run(
-                ["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
-            ).stdout.strip()
-            or None
-        )
-        dirty = bool(
-            subprocess.run(
-                ["git", "-C", str(source), "status", "--porcelain"],
-                capture_output=True,
-                text=True,
-                timeout=10,
-            ).stdout.strip()
-        )
-    except (OSError, subprocess.SubprocessError):
-        commit, dirty = None, None
+    commit, dirty = _source_commit()
     return {
         "packages": versions,
         "git_commit": commit,
@@ -394,11 +393,15 @@ class _StopSignals:
     DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
     NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
     GRACE_S = 1.0  # a signal whose handler the main thread has not run by then: that thread is inside a call
+    # a signal this soon after a handled one is the same stop delivered twice (a wrapper forwarding the
+    # terminal's Ctrl-C), not a second press: it gets the note, not the quit
+    SAME_STOP_S = 0.1
 
     def __init__(self, quit_line: Callable[[str], str] | None = None):
         self.requested: type[KeyboardInterrupt] | None = None
         self._deferring, self._previous = False, {}
         self._handled = 0  # the handler's runs, which the watcher compares with the stop signals it saw
+        self._handled_at = -math.inf  # time.monotonic() of the last
         self._quit_line = quit_line or (lambda how: f"evoctl train: {how}")
         self._wakeup: int | None = None  # the write end of the watcher's pipe
         # what the run must close however it ends (TensorBoard's queue): at the context's exit, and before
@@ -443,6 +446,7 @@ class _StopSignals:
         seen = unanswered = 0  # the stop signals seen; those the main thread did not handle in time
         with os.fdopen(read, "rb", buffering=0) as pipe:
             while (data := pipe.read(64)) and 0 not in data:
+                arrived = time.monotonic()
                 for signum in (s for s in data if s in self._previous):
                     seen += 1
                     deadline = time.monotonic() + self.GRACE_S
@@ -453,7 +457,8 @@ class _StopSignals:
                     unanswered += 1
                     # a second stop signal quits: the first may have been unanswered, or handled but its raise
                     # discarded (inside a callback) while the main thread stayed in its call
-                    if unanswered == 1 and self.requested is None:
+                    after_one = self.requested is not None and arrived - self._handled_at > self.SAME_STOP_S
+                    if unanswered == 1 and not after_one:
                         self._note(signum)
                     else:
                         self._quit(signum)
@@ -490,6 +495,7 @@ class _StopSignals:
 
     def _handle(self, signum, frame):
         self._handled += 1
+        self._handled_at = time.monotonic()
         again = self.requested is not None
         self.requested = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
         if not self._deferring or again:
