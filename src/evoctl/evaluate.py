@@ -576,7 +576,7 @@ def write_outputs(
     origin: dict | None = None,
     variants: dict[str, dict] | None = None,
 ) -> list[str]:
-    """Writes OUTPUT_FILES into args.out; returns those written (curves.png needs a run's metrics.csv).
+    """Writes OUTPUT_FILES into args.out; returns those written (the curves' figures need metrics.csv).
     not_evaluated: a line per run found but not scored, for eval.json; origin: `reference_origin` of
     args.reference; variants: `variant_configs`."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
@@ -605,11 +605,12 @@ def write_outputs(
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
     curves.to_csv(args.out / "curves.csv", index=False)
     written = list(OUTPUT_FILES)
-    if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either
-        (args.out / "curves.png").unlink(missing_ok=True)
-        written.remove("curves.png")
-    else:
-        plot_training_curves(curves, args.out / "curves.png")
+    for name, x in (("curves.png", "ppo_steps"), ("curves_sim_steps.png", "sim_steps")):
+        if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either
+            (args.out / name).unlink(missing_ok=True)
+            written.remove(name)
+        else:
+            plot_training_curves(curves, args.out / name, x)
     record = {
         "args": {field.name: getattr(args, field.name) for field in dataclasses.fields(args)},
         "cwd": str(Path.cwd()),  # where the relative paths of args are

@@ -43,9 +43,17 @@ def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
     fig.savefig(out_png, dpi=100)
 
 
-def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
-    """curves.png: one panel per env, the PPO training return of each method against simulator steps, the
-    mean over its runs with the 95% CI as a band (`scores.compute_learning_curves`)."""
+CURVE_AXES = {  # curves.csv's step columns: what each figure's x-axis is called
+    "ppo_steps": "high-level steps (PPO's)",
+    "sim_steps": "simulator steps (PPO's and PGPE's)",
+}
+
+
+def plot_training_curves(curves: pd.DataFrame, path: Path, x: str = "ppo_steps") -> None:
+    """curves.png: one panel per env, the PPO training return of each method against `x` (CURVE_AXES:
+    high-level steps, where methods of one budget end together; simulator steps, where EvoControl's PGPE
+    phases stretch its curve), the mean over its runs with the 95% CI as a band
+    (`scores.compute_learning_curves`)."""
     envs = scores.env_order(curves["env"])
     methods = scores.method_order(curves["method"])
     cols = min(len(envs), 3)
@@ -60,11 +68,9 @@ def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
             n = int(curve["n_runs"].max())
             label = f"{method} ({n} run{'s' if n != 1 else ''})"
             marker = "o" if len(curve) == 1 else None  # a line of one point draws nothing
-            ax.plot(
-                curve["sim_steps"], curve["mean_return"], color=colors[method], marker=marker, label=label
-            )
+            ax.plot(curve[x], curve["mean_return"], color=colors[method], marker=marker, label=label)
             ax.fill_between(
-                curve["sim_steps"],
+                curve[x],
                 curve["return_ci_low"],
                 curve["return_ci_high"],
                 color=colors[method],
@@ -72,7 +78,7 @@ def plot_training_curves(curves: pd.DataFrame, path: Path) -> None:
                 linewidth=0,
             )
         ax.set_title(env)
-        ax.set_xlabel("simulator steps")
+        ax.set_xlabel(CURVE_AXES[x])
         ax.grid(alpha=0.3)
         ax.legend(fontsize="x-small")
     for ax in axes[len(envs) :]:

@@ -58,7 +58,16 @@ SUMMARY_COLUMNS = (
     "best_baseline_method",
 )
 # curves.csv: the training curves of the scored runs, per env and method (compute_learning_curves)
-CURVE_COLUMNS = ("env", "method", "sim_steps", "n_runs", "mean_return", "return_ci_low", "return_ci_high")
+CURVE_COLUMNS = (
+    "env",
+    "method",
+    "sim_steps",
+    "ppo_steps",  # the high-level steps PPO had taken by then: the paper's budget axis (NaN: not logged)
+    "n_runs",
+    "mean_return",
+    "return_ci_low",
+    "return_ci_high",
+)
 # One row per env; the columns summary.csv also has, so an earlier summary.csv is a valid `reference=`.
 REFERENCE_COLUMNS = ("env", "random_return", "best_baseline_return")
 RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "reference", "mean_return")
@@ -203,8 +212,11 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
     (`train/return`, the episodes of sampled actions that ended in an update) against simulator steps (PPO's
     and PGPE's), its mean and 95% CI (Student's t) over the runs of each env and method at every step count
     any of them logged. Each run is interpolated linearly between its own points, never beyond them;
-    updates in which no episode ended have no return and are skipped."""
+    updates in which no episode ended have no return and are skipped. `ppo_steps` is the high-level steps
+    at each point, interpolated the same way from the runs' PPO rows (one budget's runs share them), so that
+    methods whose simulator steps differ (EvoControl's PGPE phases) can be drawn on the paper's axis."""
     groups: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
+    high_level: dict[tuple[str, str], list[pd.Series]] = {}
     for env, method, metrics in runs:
         ppo = metrics[metrics["phase"] == "ppo"]
         steps, returns = (ppo[c].to_numpy(np.float64) for c in ("sim_steps", "train/return"))
@@ -212,23 +224,39 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
         if keep.any():  # by step, a step logged twice averaged: np.interp needs increasing points
             curve = pd.Series(returns[keep]).groupby(steps[keep]).mean()
             groups.setdefault((env, method), []).append((curve.index.to_numpy(), curve.to_numpy()))
+            if "ppo_steps" in ppo:
+                taken = pd.to_numeric(ppo["ppo_steps"], errors="coerce").to_numpy(np.float64)
+                known = np.isfinite(taken) & np.isfinite(steps)
+                high_level.setdefault((env, method), []).append(pd.Series(taken[known], index=steps[known]))
     rows = []
     for (env, method), curves in sorted(groups.items()):
         grid = np.unique(np.concatenate([steps for steps, _ in curves]))
         values = np.stack(
             [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
         )
-        for at, column in zip(grid, values.T, strict=True):
-            mean, low, high = compute_ci(column)
+        taken = pd.concat(high_level.get((env, method), [pd.Series(dtype=np.float64)]))
+        taken = taken.groupby(level=0).mean()
+        ppo_steps = (
+            np.where(
+                (grid >= taken.index[0]) & (grid <= taken.index[-1]),
+                np.interp(grid, taken.index.to_numpy(), taken.to_numpy()),
+                np.nan,
+            )
+            if len(taken)
+            else np.full(grid.shape, np.nan)
+        )
+        for at, high, column in zip(grid, ppo_steps, values.T, strict=True):
+            mean, low, high_ci = compute_ci(column)
             rows.append(
                 {
                     "env": env,
                     "method": method,
                     "sim_steps": int(at),
+                    "ppo_steps": float(np.round(high)) if np.isfinite(high) else math.nan,
                     "n_runs": int(np.isfinite(column).sum()),
                     "mean_return": mean,
                     "return_ci_low": low,
-                    "return_ci_high": high,
+                    "return_ci_high": high_ci,
                 }
             )
     return pd.DataFrame(rows, columns=list(CURVE_COLUMNS))
