@@ -148,10 +148,10 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     assert set(curves["method"]) == {"pd", "torque", "mlp"} and (curves["n_runs"] == 1).all()
     for _, curve in curves.groupby("method"):
         assert curve["sim_steps"].is_monotonic_increasing and curve["mean_return"].notna().all()
-        assert curve["ppo_steps"].is_monotonic_increasing and curve["ppo_steps"].notna().all()
-    # one budget: every method's curve ends at the same high-level step, EvoControl's later in sim steps
-    ends = curves.groupby("method")[["ppo_steps", "sim_steps"]].max()
-    assert ends["ppo_steps"].nunique() == 1 and ends.loc["mlp", "sim_steps"] > ends.loc["pd", "sim_steps"]
+        assert curve["ppo_sim_steps"].is_monotonic_increasing and curve["ppo_sim_steps"].notna().all()
+    # one budget: every method's curve ends at one PPO simulator step; EvoControl's later in all sim steps
+    ends = curves.groupby("method")[["ppo_sim_steps", "sim_steps"]].max()
+    assert ends["ppo_sim_steps"].nunique() == 1 and ends.loc["mlp", "sim_steps"] > ends.loc["pd", "sim_steps"]
     for name in ("scores.png", "curves.png", "curves_sim_steps.png"):
         png = (out / name).read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000, name

@@ -529,24 +529,29 @@ def test_learning_curves_pool_runs_on_the_union_of_their_steps_without_extrapola
     assert curves[curves["method"] == "mlp"]["mean_return"].tolist() == [0.0, 1.0]
 
 
-def test_learning_curves_carry_the_high_level_steps_of_each_point():
-    """ppo_steps: the runs' PPO rows mapped onto the curve's simulator-step grid, so EvoControl (whose PGPE
-    phases add simulator steps between its PPO updates) and a baseline of one budget end at one point."""
-    columns = ["phase", "sim_steps", "ppo_steps", "train/return"]
+def test_learning_curves_carry_the_simulator_steps_of_ppo_alone():
+    """ppo_sim_steps: a row's simulator steps since the row before, summed over PPO's rows, on the curve's
+    grid: EvoControl's PGPE phases (rows between its PPO updates) are left out, so it and a baseline of one
+    budget end at one point."""
+    columns = ["phase", "sim_steps", "train/return"]
     mlp = pd.DataFrame(
-        [("ppo", 10, 10, 1.0), ("pgpe", 110, 10, -5.0), ("ppo", 120, 20, 2.0), ("ppo", 130, 30, math.nan)],
+        [
+            ("ppo", 10, 1.0),
+            ("pgpe", 60, -5.0),
+            ("pgpe", 110, -4.0),
+            ("ppo", 120, 2.0),
+            ("ppo", 130, math.nan),
+        ],
         columns=columns,
     )
-    pd_run = pd.DataFrame([("ppo", 10, 10, 0.0), ("ppo", 20, 20, 1.0), ("ppo", 30, 30, 2.0)], columns=columns)
-    other = pd.DataFrame([("ppo", 15, 15, 0.5)], columns=columns)
+    pd_run = pd.DataFrame([("ppo", 10, 0.0), ("ppo", 20, 1.0), ("ppo", 30, 2.0)], columns=columns)
+    other = pd.DataFrame([("ppo", 15, 0.5)], columns=columns)
     curves = scores.compute_learning_curves(
         [("ant", "mlp", mlp), ("ant", "pd", pd_run), ("ant", "pd", other)]
     )
-    got = {m: c.set_index("sim_steps")["ppo_steps"].to_dict() for m, c in curves.groupby("method")}
+    got = {m: c.set_index("sim_steps")["ppo_sim_steps"].to_dict() for m, c in curves.groupby("method")}
     assert got["mlp"] == {10: 10.0, 120: 20.0}  # no return at 130: no point there
     assert got["pd"] == {10: 10.0, 15: 15.0, 20: 20.0, 30: 30.0}
-    no_column = scores.compute_learning_curves([("ant", "pd", pd_run.drop(columns="ppo_steps"))])
-    assert no_column["ppo_steps"].isna().all() and no_column["mean_return"].notna().all()
 
 
 def test_learning_curves_sort_a_runs_steps_and_average_a_step_logged_twice():

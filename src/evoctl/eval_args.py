@@ -39,8 +39,8 @@ OUTPUT_FILES = (
     "table.md",
     "scores.png",
     "curves.csv",
-    "curves.png",  # the training curves against high-level steps
-    "curves_sim_steps.png",  # and against simulator steps
+    "curves.png",  # the training curves against PPO's simulator steps
+    "curves_sim_steps.png",  # and against all simulator steps (PGPE's too)
     "eval.json",  # the call's record: its arguments, the runs scored and skipped, versions and git commit
 )
 RANDOM_CACHE_FILE = "random_reference.csv"

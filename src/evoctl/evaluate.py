@@ -605,7 +605,7 @@ def write_outputs(
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
     curves.to_csv(args.out / "curves.csv", index=False)
     written = list(OUTPUT_FILES)
-    for name, x in (("curves.png", "ppo_steps"), ("curves_sim_steps.png", "sim_steps")):
+    for name, x in (("curves.png", "ppo_sim_steps"), ("curves_sim_steps.png", "sim_steps")):
         if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either
             (args.out / name).unlink(missing_ok=True)
             written.remove(name)

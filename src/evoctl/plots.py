@@ -44,15 +44,15 @@ def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
 
 
 CURVE_AXES = {  # curves.csv's step columns: what each figure's x-axis is called
-    "ppo_steps": "high-level steps (PPO's)",
+    "ppo_sim_steps": "simulator steps of PPO (PGPE's left out)",
     "sim_steps": "simulator steps (PPO's and PGPE's)",
 }
 
 
-def plot_training_curves(curves: pd.DataFrame, path: Path, x: str = "ppo_steps") -> None:
-    """curves.png: one panel per env, the PPO training return of each method against `x` (CURVE_AXES:
-    high-level steps, where methods of one budget end together; simulator steps, where EvoControl's PGPE
-    phases stretch its curve), the mean over its runs with the 95% CI as a band
+def plot_training_curves(curves: pd.DataFrame, path: Path, x: str = "ppo_sim_steps") -> None:
+    """curves.png: one panel per env, the PPO training return of each method against `x` (CURVE_AXES: PPO's
+    simulator steps, on which the methods of one budget end together; all simulator steps, on which
+    EvoControl's PGPE phases stretch its curve), the mean over its runs with the 95% CI as a band
     (`scores.compute_learning_curves`)."""
     envs = scores.env_order(curves["env"])
     methods = scores.method_order(curves["method"])

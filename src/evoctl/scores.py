@@ -62,7 +62,7 @@ CURVE_COLUMNS = (
     "env",
     "method",
     "sim_steps",
-    "ppo_steps",  # the high-level steps PPO had taken by then: the paper's budget axis (NaN: not logged)
+    "ppo_sim_steps",  # the simulator steps of PPO's phases by then (PGPE's left out): the budget's axis
     "n_runs",
     "mean_return",
     "return_ci_low",
@@ -212,9 +212,11 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
     (`train/return`, the episodes of sampled actions that ended in an update) against simulator steps (PPO's
     and PGPE's), its mean and 95% CI (Student's t) over the runs of each env and method at every step count
     any of them logged. Each run is interpolated linearly between its own points, never beyond them;
-    updates in which no episode ended have no return and are skipped. `ppo_steps` is the high-level steps
-    at each point, interpolated the same way from the runs' PPO rows (one budget's runs share them), so that
-    methods whose simulator steps differ (EvoControl's PGPE phases) can be drawn on the paper's axis."""
+    updates in which no episode ended have no return and are skipped. `ppo_sim_steps` is the simulator
+    steps PPO's phases had taken at each point, PGPE's left out (a row's steps since the row before, summed
+    over PPO's rows), interpolated the same way (one budget's runs share them): the axis on which a budget
+    gives every method the same length, EvoControl's PGPE phases and torque_500hz's 16 times as many
+    high-level steps (each one simulator step) included."""
     groups: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     high_level: dict[tuple[str, str], list[pd.Series]] = {}
     for env, method, metrics in runs:
@@ -224,10 +226,14 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
         if keep.any():  # by step, a step logged twice averaged: np.interp needs increasing points
             curve = pd.Series(returns[keep]).groupby(steps[keep]).mean()
             groups.setdefault((env, method), []).append((curve.index.to_numpy(), curve.to_numpy()))
-            if "ppo_steps" in ppo:
-                taken = pd.to_numeric(ppo["ppo_steps"], errors="coerce").to_numpy(np.float64)
-                known = np.isfinite(taken) & np.isfinite(steps)
-                high_level.setdefault((env, method), []).append(pd.Series(taken[known], index=steps[known]))
+            every = metrics["sim_steps"].to_numpy(np.float64)  # all phases' rows, in the order logged
+            since = np.diff(every, prepend=0.0)
+            taken = np.cumsum(
+                np.where((metrics["phase"] == "ppo").to_numpy() & np.isfinite(since), since, 0.0)
+            )
+            taken = taken[(metrics["phase"] == "ppo").to_numpy()]
+            known = np.isfinite(taken) & np.isfinite(steps)
+            high_level.setdefault((env, method), []).append(pd.Series(taken[known], index=steps[known]))
     rows = []
     for (env, method), curves in sorted(groups.items()):
         grid = np.unique(np.concatenate([steps for steps, _ in curves]))
@@ -236,7 +242,7 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
         )
         taken = pd.concat(high_level.get((env, method), [pd.Series(dtype=np.float64)]))
         taken = taken.groupby(level=0).mean()
-        ppo_steps = (
+        ppo_sim_steps = (
             np.where(
                 (grid >= taken.index[0]) & (grid <= taken.index[-1]),
                 np.interp(grid, taken.index.to_numpy(), taken.to_numpy()),
@@ -245,14 +251,14 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
             if len(taken)
             else np.full(grid.shape, np.nan)
         )
-        for at, high, column in zip(grid, ppo_steps, values.T, strict=True):
+        for at, high, column in zip(grid, ppo_sim_steps, values.T, strict=True):
             mean, low, high_ci = compute_ci(column)
             rows.append(
                 {
                     "env": env,
                     "method": method,
                     "sim_steps": int(at),
-                    "ppo_steps": float(np.round(high)) if np.isfinite(high) else math.nan,
+                    "ppo_sim_steps": float(np.round(high)) if np.isfinite(high) else math.nan,
                     "n_runs": int(np.isfinite(column).sum()),
                     "mean_return": mean,
                     "return_ci_low": low,
