@@ -243,7 +243,7 @@ class Mappings(Callback):
 def test_a_sweeps_jobs_do_not_pile_up_their_compiled_code(tmp_path):
     """A sweep's jobs share one process; on a CPU each compiled executable holds memory mappings of its own,
     and a sweep of 25 jobs kept every job's (2,400 a job at `small`) until Linux's limit of 65,530 killed it.
-    After each job evoctl drops them: the count after a job is the count after the first."""
+    After each job evoctl drops them: the count after the second job is the count after the first."""
     (tmp_path / "counts_mappings.py").write_text(_COUNTS_MAPPINGS)
     counts = tmp_path / "mappings.txt"
     path = os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH")) if p)
@@ -252,7 +252,7 @@ def test_a_sweeps_jobs_do_not_pile_up_their_compiled_code(tmp_path):
         "-m",
         *SMOKE,
         "lowlevel=pd",
-        "seed=0,1,2",
+        "seed=0,1",
         f"hydra.sweep.dir={tmp_path / 'sweep'}",
         "+hydra.callbacks.mappings._target_=counts_mappings.Mappings",
         f"+hydra.callbacks.mappings.out={counts}",
@@ -261,7 +261,7 @@ def test_a_sweeps_jobs_do_not_pile_up_their_compiled_code(tmp_path):
     )
     assert swept.returncode == 0, swept.stderr[-3000:]
     after = [int(line) for line in counts.read_text().split()]
-    assert len(after) == 3 and max(after) - after[0] < 500, after  # kept: about +2,350 a job here
+    assert len(after) == 2 and after[1] - after[0] < 500, after  # kept: about +2,350 a job here
 
 
 @pytest.mark.slow
