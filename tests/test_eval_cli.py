@@ -149,9 +149,10 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     for _, curve in curves.groupby("method"):
         assert curve["sim_steps"].is_monotonic_increasing and curve["mean_return"].notna().all()
         assert curve["ppo_sim_steps"].is_monotonic_increasing and curve["ppo_sim_steps"].notna().all()
-    # one budget: every method's curve ends at one PPO simulator step; EvoControl's later in all sim steps
+    # PPO's share of the simulator steps: all of a baseline's, less than all of EvoControl's (PGPE's)
     ends = curves.groupby("method")[["ppo_sim_steps", "sim_steps"]].max()
-    assert ends["ppo_sim_steps"].nunique() == 1 and ends.loc["mlp", "sim_steps"] > ends.loc["pd", "sim_steps"]
+    assert ends.loc["pd", "ppo_sim_steps"] == ends.loc["pd", "sim_steps"]
+    assert ends.loc["mlp", "ppo_sim_steps"] < ends.loc["mlp", "sim_steps"]
     for name in ("scores.png", "curves.png", "curves_sim_steps.png"):
         png = (out / name).read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000, name

@@ -552,6 +552,12 @@ def test_learning_curves_carry_the_simulator_steps_of_ppo_alone():
     got = {m: c.set_index("sim_steps")["ppo_sim_steps"].to_dict() for m, c in curves.groupby("method")}
     assert got["mlp"] == {10: 10.0, 120: 20.0}  # no return at 130: no point there
     assert got["pd"] == {10: 10.0, 15: 15.0, 20: 20.0, 30: 30.0}
+    # rows out of order, or one without a step count (a torn line), do not shift the later points
+    shuffled = pd.concat(
+        [mlp.iloc[[0, 3, 1]], pd.DataFrame([("ppo", math.nan, 0.0)], columns=columns), mlp.iloc[[2]]]
+    )
+    again = scores.compute_learning_curves([("ant", "mlp", shuffled)]).set_index("sim_steps")["ppo_sim_steps"]
+    assert again.to_dict() == {10: 10.0, 120: 20.0}
 
 
 def test_learning_curves_sort_a_runs_steps_and_average_a_step_logged_twice():

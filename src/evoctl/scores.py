@@ -213,10 +213,11 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
     and PGPE's), its mean and 95% CI (Student's t) over the runs of each env and method at every step count
     any of them logged. Each run is interpolated linearly between its own points, never beyond them;
     updates in which no episode ended have no return and are skipped. `ppo_sim_steps` is the simulator
-    steps PPO's phases had taken at each point, PGPE's left out (a row's steps since the row before, summed
-    over PPO's rows), interpolated the same way (one budget's runs share them): the axis on which a budget
-    gives every method the same length, EvoControl's PGPE phases and torque_500hz's 16 times as many
-    high-level steps (each one simulator step) included."""
+    steps PPO's phases had taken at each point, PGPE's left out (a row's steps since the row before, by
+    step, summed over PPO's rows), interpolated the same way (one budget's runs share them): the axis on
+    which a budget gives every method nearly the same length (its updates per section are rounded),
+    EvoControl's PGPE phases and torque_500hz's 16 times as many high-level steps (each one simulator
+    step) included."""
     groups: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     high_level: dict[tuple[str, str], list[pd.Series]] = {}
     for env, method, metrics in runs:
@@ -226,14 +227,13 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
         if keep.any():  # by step, a step logged twice averaged: np.interp needs increasing points
             curve = pd.Series(returns[keep]).groupby(steps[keep]).mean()
             groups.setdefault((env, method), []).append((curve.index.to_numpy(), curve.to_numpy()))
-            every = metrics["sim_steps"].to_numpy(np.float64)  # all phases' rows, in the order logged
-            since = np.diff(every, prepend=0.0)
-            taken = np.cumsum(
-                np.where((metrics["phase"] == "ppo").to_numpy() & np.isfinite(since), since, 0.0)
-            )
-            taken = taken[(metrics["phase"] == "ppo").to_numpy()]
-            known = np.isfinite(taken) & np.isfinite(steps)
-            high_level.setdefault((env, method), []).append(pd.Series(taken[known], index=steps[known]))
+            # every phase's rows with a step count, by step: each row's steps since the one before
+            rows = metrics[np.isfinite(metrics["sim_steps"].to_numpy(np.float64))]
+            rows = rows.sort_values("sim_steps", kind="stable")
+            by_ppo = (rows["phase"] == "ppo").to_numpy()
+            at = rows["sim_steps"].to_numpy(np.float64)
+            taken = np.cumsum(np.where(by_ppo, np.diff(at, prepend=0.0), 0.0))
+            high_level.setdefault((env, method), []).append(pd.Series(taken[by_ppo], index=at[by_ppo]))
     rows = []
     for (env, method), curves in sorted(groups.items()):
         grid = np.unique(np.concatenate([steps for steps, _ in curves]))
