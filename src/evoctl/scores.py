@@ -219,7 +219,7 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
     EvoControl's PGPE phases and torque_500hz's 16 times as many high-level steps (each one simulator
     step) included."""
     groups: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
-    high_level: dict[tuple[str, str], list[pd.Series]] = {}
+    ppo_share: dict[tuple[str, str], list[pd.Series]] = {}  # per run: PPO's simulator steps by sim_steps
     for env, method, metrics in runs:
         ppo = metrics[metrics["phase"] == "ppo"]
         steps, returns = (ppo[c].to_numpy(np.float64) for c in ("sim_steps", "train/return"))
@@ -228,19 +228,19 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
             curve = pd.Series(returns[keep]).groupby(steps[keep]).mean()
             groups.setdefault((env, method), []).append((curve.index.to_numpy(), curve.to_numpy()))
             # every phase's rows with a step count, by step: each row's steps since the one before
-            rows = metrics[np.isfinite(metrics["sim_steps"].to_numpy(np.float64))]
-            rows = rows.sort_values("sim_steps", kind="stable")
-            by_ppo = (rows["phase"] == "ppo").to_numpy()
-            at = rows["sim_steps"].to_numpy(np.float64)
+            logged = metrics[np.isfinite(metrics["sim_steps"].to_numpy(np.float64))]
+            logged = logged.sort_values("sim_steps", kind="stable")
+            by_ppo = (logged["phase"] == "ppo").to_numpy()
+            at = logged["sim_steps"].to_numpy(np.float64)
             taken = np.cumsum(np.where(by_ppo, np.diff(at, prepend=0.0), 0.0))
-            high_level.setdefault((env, method), []).append(pd.Series(taken[by_ppo], index=at[by_ppo]))
+            ppo_share.setdefault((env, method), []).append(pd.Series(taken[by_ppo], index=at[by_ppo]))
     rows = []
     for (env, method), curves in sorted(groups.items()):
         grid = np.unique(np.concatenate([steps for steps, _ in curves]))
         values = np.stack(
             [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
         )
-        taken = pd.concat(high_level.get((env, method), [pd.Series(dtype=np.float64)]))
+        taken = pd.concat(ppo_share.get((env, method), [pd.Series(dtype=np.float64)]))
         taken = taken.groupby(level=0).mean()
         ppo_sim_steps = (
             np.where(
