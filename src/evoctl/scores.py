@@ -240,15 +240,15 @@ def compute_learning_curves(runs: list[tuple[str, str, pd.DataFrame]]) -> pd.Dat
         values = np.stack(
             [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
         )
-        taken = pd.concat(ppo_share.get((env, method), [pd.Series(dtype=np.float64)]))
-        taken = taken.groupby(level=0).mean()
+        share = pd.concat(ppo_share.get((env, method), [pd.Series(dtype=np.float64)]))
+        share = share.groupby(level=0).mean()  # the method's runs, one value per step
         ppo_sim_steps = (
             np.where(
-                (grid >= taken.index[0]) & (grid <= taken.index[-1]),
-                np.interp(grid, taken.index.to_numpy(), taken.to_numpy()),
+                (grid >= share.index[0]) & (grid <= share.index[-1]),
+                np.interp(grid, share.index.to_numpy(), share.to_numpy()),
                 np.nan,
             )
-            if len(taken)
+            if len(share)
             else np.full(grid.shape, np.nan)
         )
         for at, high, column in zip(grid, ppo_sim_steps, values.T, strict=True):
