@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from evoctl_cli import run_evoctl
 
-from evoctl import checkpoint, scores
+from evoctl import checkpoint, evaluate, scores
 from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env, make_options
 from evoctl.eval_args import UsageError, find_runs, parse_args
@@ -57,6 +57,25 @@ def sweep(tmp_path_factory) -> Path:
     assert result.returncode == 0, result.stderr[-3000:]
     assert sorted(p.name for p in sweep.iterdir() if (p / "config.yaml").is_file()) == list(RUNS)
     return sweep
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/maps").is_file(), reason="counts Linux's memory mappings")
+def test_an_evaluation_holds_the_compiled_code_of_a_few_configs_only(sweep, monkeypatch):
+    """On a CPU each config's compiled evaluation holds memory mappings of its own (about 420 on reacher1d):
+    an evaluation of Table 3's 98 configs in one process kept them all and came near Linux's 65,530. Past
+    HELD_CONFIGS they are released, and a config evaluated again after its release scores the same."""
+    monkeypatch.setattr(evaluate, "HELD_CONFIGS", 1)
+    mappings = lambda: len(Path("/proc/self/maps").read_text().splitlines())
+    after, returns = [], []
+    for name in (*RUNS, RUNS[0]):
+        run = restore_run(sweep / name)
+        returns.append(evaluate.evaluate_run(run, EPISODES, seed=0)["return"].to_numpy())
+        after.append(mappings())
+        assert len(evaluate._HELD) == 1
+    assert after[2] - after[0] < 300, after  # kept: about +840 for two more configs
+    np.testing.assert_array_equal(returns[3], returns[0])
+    evaluate.release_compiled()
 
 
 def damage_state(run: Path, step: int) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import gc
 import json
 import logging
@@ -107,14 +106,31 @@ def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
     differ only in their seed; and the abstract TrainState (`jax.eval_shape`) their checkpoints fill."""
     independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
     budget = dataclasses.replace(cfg.budget, **UNTRAINED_BUDGET_KEYS)
-    return _trainer_and_template(dataclasses.replace(cfg, budget=budget, **independent))
+    key = dataclasses.replace(cfg, budget=budget, **independent)
+    if key not in _HELD:
+        if len(_HELD) >= HELD_CONFIGS:
+            release_compiled()
+        trainer = Trainer(key)
+        trainer.ppo  # noqa: B018 -- build the cached env, controller and PPO outside the trace below
+        _HELD[key] = trainer, jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    return _HELD[key]
 
 
-@functools.cache
-def _trainer_and_template(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
-    trainer = Trainer(cfg)
-    trainer.ppo  # noqa: B018 -- build the cached env, controller and PPO outside the trace below
-    return trainer, jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+# The evaluation trainers built so far, by config, with their compiled `evaluate`. At most HELD_CONFIGS
+# are held: XLA:CPU maps each executable's code into memory of its own (about 420 mappings a config on
+# reacher1d), and a Table 3 evaluation of 14 envs x 7 methods in one process would pass Linux's
+# vm.max_map_count (65,530) and die mid-way. Run dirs are sorted, so a config's seeds mostly come
+# together and a release rarely costs a compilation twice.
+HELD_CONFIGS = 8
+_HELD: dict[TrainConfig, tuple[Trainer, TrainState]] = {}
+
+
+def release_compiled() -> None:
+    """Drops the held evaluation trainers and every compiled executable of the process (jax's caches hold
+    each trainer through its jitted methods' static `self`)."""
+    _HELD.clear()
+    jax.clear_caches()
+    gc.collect()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -423,6 +439,7 @@ def evaluate_runs(
             run_dir,
         )
         progress.update(task, advance=1)
+    release_compiled()  # the random references compile rollouts of their own
     kept = {run_dir for run_dir, _ in trained.values()}
     for run_dir, cfg, step in evaluated:
         if run_dir not in kept:  # outdone by a copy trained further, evaluated after it
