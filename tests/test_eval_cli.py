@@ -373,6 +373,32 @@ def test_a_reference_origin_is_only_an_eval_json_that_wrote_that_summary(tmp_pat
 
 
 @pytest.mark.slow
+def test_evocontrol_scored_against_a_baseline_of_another_budget_is_flagged(evaluated, tmp_path):
+    """pd trained for 2048 high-level steps, mlp for 1024, each method's runs of one budget, so no label
+    names it: the log and table.md say R compares trainings of unequal length. The sweep's own are of one."""
+    root, _ = evaluated
+    assert "unequal length" not in (root / "out_a" / "table.md").read_text()
+    runs = tmp_path / "runs"
+    for name in (RUNS[0], PD_RUN):
+        shutil.copytree(root / "sweep" / name, runs / name)
+    for meta_file in (runs / PD_RUN / "checkpoints").glob("*/meta/metadata"):
+        meta = json.loads(meta_file.read_text())
+        meta["config"]["budget"]["hl_steps"] = 2048
+        meta_file.write_text(json.dumps(meta))
+    out = tmp_path / "out"
+    result = evoctl("eval", f"runs={runs}", f"episodes={EPISODES}", f"out={out}", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    note = "reacher1d: mlp for 1024, J_best's pd for 2048"
+    assert note in result.stderr and "R compares trainings of unequal length" in result.stderr
+    assert note in (out / "table.md").read_text()
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert episodes.groupby("method")["budget_hl_steps"].unique().map(list).to_dict() == {
+        "mlp": [1024],
+        "pd": [2048],
+    }
+
+
+@pytest.mark.slow
 def test_checkpoint_scores_every_run_at_that_step_and_skips_the_runs_without_it(evaluated):
     """checkpoint=1: the sweep's runs (checkpoints 1 and 2) at their first section, marked as before the end
     of their budget; checkpoint=3: none has it, each is named with the checkpoints it has."""

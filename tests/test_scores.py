@@ -24,6 +24,7 @@ def make_episodes(returns_by_run: dict[tuple[str, str, int], list[float]]) -> pd
                     "run_dir": f"/runs/{env}-{method}-seed{seed}",
                     "checkpoint_step": 8,
                     "budget_sections": 8,
+                    "budget_hl_steps": 1_000_000,
                     "episode": episode,
                     "return": value,
                     "violations": 0.0,
@@ -487,6 +488,31 @@ def test_unfinished_runs_are_counted_and_marked_in_the_table(episodes):
     assert scores.UNFINISHED_MARK not in hopper
     notes = [line for line in lines if line.startswith(scores.UNFINISHED_MARK.strip())]
     assert len(notes) == 1 and notes[0].endswith("(unfinished): ant/mlp 1 run.")
+
+
+def test_evocontrol_trained_for_other_steps_than_j_bests_baseline_is_found(episodes):
+    """J_best is torque's on both envs. A baseline of another budget (pd) is no mismatch; EvoControl methods
+    with any run of another budget are, each listing its budgets."""
+    episodes = episodes.copy()
+    on = lambda env, method: (episodes["env"] == env) & (episodes["method"] == method)
+    episodes.loc[on("ant", "mlp") & (episodes["seed"] == 2), "budget_hl_steps"] = 300_000
+    episodes.loc[on("hopper", "mlp[none]") | on("hopper", "pd"), "budget_hl_steps"] = 300_000
+    method_returns = scores.compute_method_returns(episodes)
+    summary = scores.compute_summary(
+        method_returns, scores.compute_references(method_returns, {"ant": 0.0, "hopper": 40.0})
+    )
+    found = scores.mismatched_budgets(episodes, summary)
+    assert found.to_dict("records") == [
+        {"env": "ant", "method": "mlp", "hl_steps": "300000/1000000", "baseline": "torque",
+         "baseline_hl_steps": "1000000"},
+        {"env": "hopper", "method": "mlp[none]", "hl_steps": "300000", "baseline": "torque",
+         "baseline_hl_steps": "1000000"},
+    ]  # fmt: skip
+    episodes["budget_hl_steps"] = 300_000
+    assert scores.mismatched_budgets(episodes, summary).empty
+    summary["best_baseline_method"] = scores.REFERENCE_METHOD  # J_best of a reference CSV: no budget seen
+    episodes.loc[on("ant", "mlp"), "budget_hl_steps"] = 1_000_000
+    assert scores.mismatched_budgets(episodes, summary).empty
 
 
 def test_the_table_notes_the_methods_with_non_finite_episodes(episodes):

@@ -118,8 +118,9 @@ def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
 
 # The evaluation trainers built so far, by config, with their compiled `evaluate`. At most HELD_CONFIGS
 # are held: XLA:CPU maps each executable's code into memory of its own (about 420 mappings a config on
-# reacher1d), and a Table 3 evaluation of 14 envs x 7 methods in one process would pass Linux's
-# vm.max_map_count (65,530) and die mid-way. Run dirs are sorted, so a config's seeds mostly come
+# reacher1d), and a Table 3 evaluation of 14 envs x 7 methods in one process would hold some 41,000 at
+# reacher1d's size, near Linux's vm.max_map_count (65,530), where a process dies mid-way (as a sweep did:
+# cli._release_compiled). Run dirs are sorted, so a config's seeds mostly come
 # together and a release rarely costs a compilation twice.
 HELD_CONFIGS = 8
 _HELD: dict[TrainConfig, tuple[Trainer, TrainState]] = {}
@@ -234,6 +235,7 @@ def evaluate_run(run: RestoredRun, episodes: int, seed: int) -> pd.DataFrame:
             "run_dir": str(run.run_dir),
             "checkpoint_step": run.step,
             "budget_sections": run.cfg.budget.sections,
+            "budget_hl_steps": run.cfg.budget.hl_steps,
             "episode": np.arange(episodes),
             "return": np.asarray(result["return"], np.float64),
             "violations": np.asarray(result["violations"], np.float64),
@@ -617,6 +619,8 @@ def write_outputs(
             f"{table.rstrip()}\n\nA variant's label names the fewest keys that tell its method's runs apart; "
             f"they differ in more (eval.json's `method_configs`): {every}.\n"
         )
+    if args.reference is None and (note := budget_note(scores.mismatched_budgets(episodes, summary))):
+        table = f"{table.rstrip()}\n\n{note}\n"
     (args.out / "table.md").write_text(table)
     plot_scores(summary, args.out / "scores.png", fixed_references=args.reference is not None)
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
@@ -640,6 +644,21 @@ def write_outputs(
     }
     checkpoint.write_json(args.out / "eval.json", record)
     return written
+
+
+def budget_note(mismatched: pd.DataFrame) -> str:
+    """What `scores.mismatched_budgets` found, as one line for the log and table.md ("" where nothing)."""
+    if mismatched.empty:
+        return ""
+    each = "; ".join(
+        f"{row.env}: {row.method} for {row.hl_steps}, J_best's {row.baseline} for {row.baseline_hl_steps}"
+        for row in mismatched.itertuples()
+    )
+    return (
+        f"EvoControl trained for other high-level steps (budget.hl_steps) than the baseline that sets "
+        f"J_best, so its R compares trainings of unequal length: {each}. Evaluate one budget per call, or "
+        f"fix J_best with reference= from an evaluation of baselines of the same budget."
+    )
 
 
 CURVE_METRICS = ("section", "sim_steps", "train/return")  # metrics.csv's numeric columns a curve reads
@@ -761,6 +780,8 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                 "return; train the baselines longer)",
             )
         summary = scores.compute_summary(method_returns, references)
+        if fixed is None and (note := budget_note(scores.mismatched_budgets(episodes, summary))):
+            log.warning("%s", note)
         for weak in scores.uncertain_references(summary).itertuples():
             log.warning(
                 "%s: J_best - J_random = %.3g is inside J_best's 95%% CI (± %.3g): R's scale is uncertain "

@@ -28,6 +28,7 @@ EPISODE_COLUMNS = (
     "run_dir",
     "checkpoint_step",  # the sections its checkpoint was trained for
     "budget_sections",  # the sections its config asks for: a run with fewer is unfinished
+    "budget_hl_steps",  # the high-level steps its config trains for (budget.hl_steps)
     "episode",
     "return",
     "violations",
@@ -457,6 +458,25 @@ def uncertain_references(summary: pd.DataFrame) -> pd.DataFrame:
     weak = np.isfinite(gap) & (gap != 0) & (half_width >= gap.abs())
     table = pd.DataFrame({"env": best["env"], "gap": gap, "half_width": half_width})
     return table[weak].reset_index(drop=True)
+
+
+def mismatched_budgets(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """Per env whose J_best is a method of this evaluation: each EvoControl method some of whose runs were
+    trained for other high-level steps (`budget_hl_steps`) than J_best's runs. Its R then compares trainings
+    of unequal length, and when a method's runs share one budget no label says so. Columns env, method,
+    hl_steps, baseline, baseline_hl_steps (the distinct budgets, sorted, as `300000/1000000`)."""
+    steps = episodes.groupby(["env", "method"])["budget_hl_steps"].agg(
+        lambda s: "/".join(str(int(v)) for v in sorted(s.unique()))
+    )
+    rows = []
+    for ref in summary.drop_duplicates("env").itertuples():
+        baseline = steps.get((ref.env, ref.best_baseline_method))
+        if baseline is None:  # no J_best (n/a), or one from a reference CSV
+            continue
+        for method, hl_steps in steps.loc[ref.env].items():
+            if is_evocontrol(method) and hl_steps != baseline:
+                rows.append((ref.env, method, hl_steps, ref.best_baseline_method, baseline))
+    return pd.DataFrame(rows, columns=["env", "method", "hl_steps", "baseline", "baseline_hl_steps"])
 
 
 # differences.csv: each method against this call's best baseline on its env (compute_differences)
