@@ -612,7 +612,10 @@ def test_runs_whose_configs_differ_are_scored_as_variants_not_seeds():
         Path("h"): "pd",
     }
     episodes = pd.DataFrame(
-        [("reacher1d", "pd", seed, run, 1, 2, 0, 1.0, 0.0) for seed, run in ((0, "x"), (0, "y"), (1, "z"))],
+        [
+            ("reacher1d", "pd", seed, run, 1, 2, 1024, 0, 1.0, 0.0)
+            for seed, run in ((0, "x"), (0, "y"), (1, "z"))
+        ],
         columns=list(scores.EPISODE_COLUMNS),
     )
     assert scores.compute_method_returns(episodes)["n_seeds"].tolist() == [2]  # seeds, not directories
