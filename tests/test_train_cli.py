@@ -365,6 +365,7 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     package = evoctl("train", f"resume={run}", "--cfg", "job", "-p", "ppo", cwd=tmp_path)
     assert package.returncode == 0 and package.stdout.startswith("# @package ppo\n"), package.stderr
     assert OmegaConf.create(package.stdout) == saved.ppo
+    summary = (run / "summary.json").read_text()
     (run / "summary.json").unlink()  # no longer complete: a resume would train, and check its batches
     for bad, message in [
         ("devices=0", "invalid config: devices must be"),
@@ -376,6 +377,11 @@ def test_a_corrupt_checkpoint_is_named_and_the_earlier_one_resumes(tmp_path):
     data = sorted(p for p in (run / "checkpoints" / "2" / "state").rglob("*") if p.parent.name == "d")
     data[0].write_bytes(data[0].read_bytes()[:100])
 
+    (run / "summary.json").write_text(summary)  # complete, but its result does not read: not "nothing to do"
+    complete = evoctl("train", f"resume={run}", cwd=tmp_path)
+    assert complete.returncode != 0 and "nothing to do" not in complete.stderr + complete.stdout
+    assert f"checkpoint 2 of {run} does not restore (" in complete.stderr
+    (run / "summary.json").unlink()
     refused = evoctl("train", f"resume={run}", cwd=tmp_path)
     output = refused.stderr + refused.stdout
     assert refused.returncode != 0

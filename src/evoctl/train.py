@@ -655,6 +655,15 @@ def _is_complete(run_dir: Path, saved: TrainConfig, step: int) -> bool:
     return step >= saved.budget.sections and (run_dir / checkpoint.SUMMARY_FILE).is_file()
 
 
+def _check_final_checkpoint(saved: TrainConfig, run_dir: Path, step: int) -> None:
+    """A complete run's last checkpoint restores (its policies are the run's result: `evoctl eval` reads
+    them), else a SystemExit naming it and the earlier one a resume would train the rest from. Its template
+    comes from a trace, with no compilation: 2 s on a 2-core CPU (3.8 -> 5.8 s for a smoke pd run)."""
+    meta = _checked_meta(saved, run_dir, step)
+    trainer = Trainer(dataclasses.replace(saved, resume=None, devices=None))  # devices: shapes only
+    _restore_or_explain(run_dir, step, jax.eval_shape(trainer.init, jax.random.PRNGKey(saved.seed)), meta)
+
+
 def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
     """Checkpoint `step`'s meta, once `_check_checkpoint_config` has found config.yaml (`saved`) its config;
     None for step 0 (no checkpoint yet) or a meta that does not read."""
@@ -917,6 +926,7 @@ def _train_in(
         if cfg.resume == AUTO_RESUME:
             _check_same_run(cfg, saved, run_dir, added)
         if _is_complete(run_dir, saved, start):
+            _check_final_checkpoint(saved, run_dir, start)
             log.info("%s is complete (resume=%s): nothing to do", run_dir, cfg.resume)
             return json.loads((run_dir / checkpoint.SUMMARY_FILE).read_text())
         meta = _checked_meta(saved, run_dir, start)
