@@ -566,6 +566,7 @@ def test_a_sigterm_before_the_first_checkpoint_says_how_to_go_on_and_resume_star
     assert stopped.returncode == 143 and "Traceback" not in stopped.stderr
     hint = f"terminated (SIGTERM) before its first checkpoint; go on with: evoctl train resume={run}"
     assert hint in stopped.stderr
+    assert hint in (run / "train.log").read_text().splitlines()[-1]  # the log says how it ended, too
     assert checkpoint.complete_steps(run) == [] and "ppo,0," in (run / "metrics.csv").read_text()
     # TensorBoard's writer closed on the way out: every metric of metrics.csv is on disk
     rows = pd.read_csv(run / "metrics.csv")

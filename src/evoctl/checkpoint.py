@@ -75,6 +75,16 @@ def _not_read_only_notice(record: logging.LogRecord) -> bool:
 logging.getLogger("absl").addFilter(_not_read_only_notice)
 
 
+def _not_save_wait_notice(record: logging.LogRecord) -> bool:
+    """Orbax warns when a save waits for the one before ("consider checkpointing less frequently"):
+    `RunCheckpointer.save` waits for every save it makes, a section apart, so it is no advice a run can
+    act on (a smoke run's sections are a second apart)."""
+    return not record.getMessage().startswith("Waiting for previous save to complete took")
+
+
+logging.getLogger("absl").addFilter(_not_save_wait_notice)
+
+
 class _OnceAStepMetadataNotice(logging.Filter):
     """Orbax re-reads a step's `_CHECKPOINT_METADATA` (its record of the save: time, step) each time it lists
     the steps, and logs a missing or unparsable one every time, at ERROR for a damaged one, which reads as if

@@ -98,11 +98,13 @@ def _train(argv: list[str]) -> None:
                 train_cfg, on_locked=lambda run_dir: _save_hydra_files(cfg, run_dir), stop_line=stop_line
             )
         except KeyboardInterrupt as stop:  # a Ctrl-C, or a SIGTERM (train.Terminated)
-            from evoctl.train import Terminated
+            from evoctl.train import Terminated, log_to_files
 
             terminated = isinstance(stop, Terminated)
             how = "terminated (SIGTERM)" if terminated else "interrupted"
-            print(stop_line(Path(hydra_cfg.runtime.output_dir), how), file=sys.stderr)
+            line = stop_line(Path(hydra_cfg.runtime.output_dir), how)
+            print(line, file=sys.stderr)
+            log_to_files(line)
             _exit_now(143 if terminated else 130)  # the shell's codes for SIGTERM, SIGINT
         finally:
             _release_compiled()

@@ -19,8 +19,16 @@ log = logging.getLogger("evoctl.progress")
 
 
 class ProgressReporter:
-    def __init__(self, total: int, done: int = 0, title: str = "train", phases: tuple[str, ...] = ("ppo",)):
-        """phases: those the run has ("ppo", and "pgpe" where the low level trains)."""
+    def __init__(
+        self,
+        total: int,
+        done: int = 0,
+        title: str = "train",
+        phases: tuple[str, ...] = ("ppo",),
+        sections: int | None = None,
+    ):
+        """phases: those the run has ("ppo", and "pgpe" where the low level trains); sections: the run's,
+        shown as "s4/8" for section index 3 (counted from 1, as "section 4/8 done" and checkpoint 4 are)."""
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),
@@ -33,6 +41,7 @@ class ProgressReporter:
         )
         self._task = self._progress.add_task(title, total=total, completed=done, status="compiling")
         self._title = title
+        self._sections = sections
         self._total = total
         self._phases = set(phases)
         self._compiled: set[tuple[str, int]] = set()  # (phase, chunk steps) seen: compiled in this process
@@ -75,7 +84,8 @@ class ProgressReporter:
         what = "return" if phase == "ppo" else "fitness"
         shown = f"{value:.3f}" if math.isfinite(value) else "n/a"
         rate = steps / max(seconds, 1e-9)
-        status = f"{phase} s{section} {what} {shown} {rate / 1e3:.1f}k sim steps/s"
+        of = "" if self._sections is None else f"/{self._sections}"
+        status = f"{phase} s{section + 1}{of} {what} {shown} {rate / 1e3:.1f}k sim steps/s"
         status += " (incl. compile)" if compiling else ""
         self._progress.update(self._task, completed=sim_steps, status=status)
         left = self._total - sim_steps

@@ -371,6 +371,16 @@ class Terminated(KeyboardInterrupt):
     run ends as after a Ctrl-C, with the same line on how to go on, and exit status 143."""
 
 
+def log_to_files(line: str) -> None:
+    """`line`, at WARNING, into the log files alone (train.log: Hydra's file handler). The stop lines go to
+    stderr as they are; without this train.log would end at a progress line, as if the run had been cut
+    off."""
+    record = log.makeRecord(log.name, logging.WARNING, __file__, 0, line, None, None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)
+
+
 class _StopSignals:
     """Ctrl-C and SIGTERM of a training, made safe: raised at once (KeyboardInterrupt; Terminated for a
     SIGTERM), as Python does for a Ctrl-C, except while a checkpoint is written (Orbax's save threads then
@@ -491,6 +501,7 @@ class _StopSignals:
                 if sys.__stderr__ is not None and sys.__stderr__.isatty():
                     sys.__stderr__.write("\x1b[?25h\n")  # the cursor a live progress bar hid
                 print(line, file=sys.stderr, flush=True)
+                log_to_files(line)
             os._exit(143 if signum == signal.SIGTERM else 130)
 
     def _handle(self, signum, frame):
@@ -974,7 +985,7 @@ def _train_in(
         state, meta = _restore_or_explain(run_dir, start, state, meta)
         counters = meta["counters"]
         resumed_from = [*meta.get("resumed_from", []), start]
-        log.info("resuming %s from section %d/%d", run_dir, start, sections)
+        log.info("resuming %s from checkpoint %d: section %d/%d next", run_dir, start, start + 1, sections)
 
     ckpt = checkpoint.RunCheckpointer(run_dir)
     # TensorBoard hides what an interrupted attempt logged after the checkpoint (whose last row has sim_steps
@@ -988,6 +999,7 @@ def _train_in(
         done=counters["sim_steps"],
         title=f"{cfg.env.name}/{cfg.lowlevel.name}",
         phases=("ppo", "pgpe") if pgpe_left else ("ppo",),
+        sections=sections,
     )
     final_alpha = jnp.float32(trainer.alpha(1.0))
     final_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), FINAL_EVAL_STREAM)
@@ -1023,18 +1035,19 @@ def _train_in(
     ahead.close()
     t_run = time.perf_counter() - counters["wall_s"]
     log.info(
-        "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s: %.1f M simulator steps",
+        "%s: %d sections x %d PPO updates of %d steps (substeps %d)%s: %s simulator steps",
         run_dir.name,
         sections,
         trainer.updates_per_section,
         ppo_batch,
         substeps,
-        f", PGPE {cfg.pgpe.pop_size}x{cfg.pgpe.rollouts} x {cfg.pgpe.generations} gens"
+        f", PGPE {cfg.pgpe.generations} generations of {cfg.pgpe.pop_size} individuals x "
+        f"{cfg.pgpe.rollouts} rollouts"
         + (f" in chunks of {trainer.pgpe_chunk_sizes}" if len(trainer.pgpe_chunk_sizes) > 1 else "")
         + _sections_without_pgpe(trainer)
         if trainer.trainable
         else "",
-        total_sim / 1e6,
+        f"{total_sim / 1e6:.1f} M" if total_sim >= 1e6 else f"{total_sim:,}",
     )
     planned = sections * trainer.updates_per_section * ppo_batch * substeps // SUBSTEPS  # high-level steps
     if abs(planned - cfg.budget.hl_steps) > 0.25 * cfg.budget.hl_steps:
@@ -1156,10 +1169,10 @@ def _train_in(
                 ckpt.save(section + 1, sharding.to_host(state), meta)
             _fault_injection(str(section + 1))
             log.info(
-                "section %d/%d done: %d sim steps, %.0f s",
+                "section %d/%d done: %s sim steps, %.0f s",
                 section + 1,
                 sections,
-                counters["sim_steps"],
+                f"{counters['sim_steps']:,}",
                 counters["wall_s"],
             )
     ckpt.close()
