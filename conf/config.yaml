@@ -13,7 +13,8 @@ defaults:
 seed: 0
 # resume: a run directory; continues from its latest complete checkpoint with the config saved there.
 # resume=auto: continue the run in this job's own directory (hydra.run.dir, or the sweep's subdir) if it holds
-# a checkpoint of the same config, skip it if it is complete, else start it: for requeued or relaunched sweeps.
+# a checkpoint of the same config, skip it if it is complete, else start it: for requeued or relaunched sweeps
+# (a single run's default hydra.run.dir is new each time, so there it is a fresh run, and says so).
 resume: null
 # devices: how many local accelerators split the PPO env batch and the PGPE population (one 1-D mesh; see
 # docs/scaling.md); null: all of them. ppo.num_envs and pgpe.pop_size must be divisible by the count.

@@ -625,11 +625,18 @@ def test_a_low_level_option_labels_a_variant_unless_set_to_the_controllers_defau
     mlp = lambda **options: TrainConfig(lowlevel=LowLevelConfig("mlp", **options))
     runs = [(Path("a"), mlp()), (Path("b"), mlp(hidden_sizes=(64, 64))), (Path("c"), mlp(hidden_sizes=(16,)))]
     assert method_labels(runs) == {
-        Path("a"): "mlp{lowlevel.hidden_sizes=None}",  # the default's: [64, 64]
-        Path("b"): "mlp{lowlevel.hidden_sizes=None}",
+        Path("a"): "mlp{lowlevel.hidden_sizes=[64, 64]}",  # unset: the controller's default
+        Path("b"): "mlp{lowlevel.hidden_sizes=[64, 64]}",
         Path("c"): "mlp{lowlevel.hidden_sizes=[16]}",
     }
     assert _training_identity(runs[0][1]) == _training_identity(runs[1][1])
+    pd_kp = lambda **options: TrainConfig(lowlevel=LowLevelConfig("pd_kp", **options))
+    assert _training_identity(pd_kp(kp_scale_max=2)) == _training_identity(pd_kp())  # 2 is its 2.0
+    delta = lambda **options: TrainConfig(lowlevel=LowLevelConfig("pd_delta", **options))
+    assert set(method_labels([(Path("d"), delta()), (Path("e"), delta(max_delta=0.1))]).values()) == {
+        "pd_delta{lowlevel.max_delta=default}",  # per joint: a quarter of its range
+        "pd_delta{lowlevel.max_delta=0.1}",
+    }
 
 
 def test_runs_on_one_env_with_other_options_are_rows_of_their_own():

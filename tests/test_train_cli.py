@@ -600,6 +600,18 @@ def test_a_ctrl_c_while_a_phase_compiles_ahead_exits_with_its_status_not_an_abor
     assert checkpoint.complete_steps(run) == []
 
 
+@pytest.mark.slow
+def test_resume_auto_in_a_new_default_run_directory_says_it_is_a_fresh_run(tmp_path):
+    """A single run's default directory has the time in its name, so resume=auto there never finds a run:
+    the log says so, and how to go on with one."""
+    fresh = evoctl("train", *SMOKE, "lowlevel=pd", "budget.sections=1", "resume=auto", cwd=tmp_path)
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    (run,) = (tmp_path / "runs").iterdir()
+    assert checkpoint.complete_steps(run) == [1]
+    assert f"the default one is new each time ({run}): this is a fresh run" in fresh.stdout
+    assert "give resume=<its directory>" in (run / "train.log").read_text()
+
+
 def test_a_run_directory_in_use_is_refused_at_once(tmp_path):
     run = tmp_path / "run"
     (run / ".hydra").mkdir(parents=True)

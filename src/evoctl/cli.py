@@ -92,6 +92,14 @@ def _train(argv: list[str]) -> None:
 
         hydra_cfg = HydraConfig.get()
         sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
+        given_run_dir = any(o.lstrip("+").startswith("hydra.run.dir=") for o in hydra_cfg.overrides.hydra)
+        if train_cfg.resume == AUTO_RESUME and sweep_dir is None and not given_run_dir:
+            logging.getLogger("evoctl.train").warning(
+                "resume=auto resumes the run in this job's hydra.run.dir, and the default one is new each "
+                "time (%s): this is a fresh run. To go on with a run, give resume=<its directory> (or "
+                "resume=auto hydra.run.dir=<its directory>)",
+                hydra_cfg.runtime.output_dir,
+            )
         stop_line = lambda run_dir, how: _interrupted(run_dir, argv, sweep_dir, how)  # noqa: E731
         try:
             run_training(

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from evoctl import checkpoint, scores
+from evoctl.catalog import LOWLEVEL_OPTIONS
 from evoctl.checkpoint import brief_error
 from evoctl.config import (
     BudgetConfig,
@@ -491,14 +492,16 @@ def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     controller = CONTROLLERS[cfg.lowlevel.name].func  # a partial of the controller class
     unread = ("env.", "anneal.") + (() if controller.trainable else ("pgpe.",))
     untrained = {*RUN_ONLY_FIELDS, *(f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS)}
-    # a low-level option set to the controller's own default is the default's training (as an env's is)
+    # a low-level option left unset trains its controller's own default, as one set to it does (as an env's
+    # option does): both read as that default, `[64, 64]`, or `default` where it is per joint (max_delta)
     defaults = {f.name: f.default for f in dataclasses.fields(controller)}
-    at_default = {
-        k: None for k, v in cfg.lowlevel.overrides.items() if v == defaults.get(k, dataclasses.MISSING)
-    }
-    keys = flat_keys(
-        to_dict(dataclasses.replace(cfg, lowlevel=dataclasses.replace(cfg.lowlevel, **at_default)))
-    )
+    keys = flat_keys(to_dict(cfg))
+    for option in LOWLEVEL_OPTIONS[cfg.lowlevel.name]:
+        value = cfg.lowlevel.overrides.get(option, defaults[option])
+        value = defaults[option] if value == defaults[option] else value  # 2 and 2.0: one training
+        keys[f"lowlevel.{option}"] = (
+            "default" if value is None else list(value) if type(value) is tuple else value
+        )
     return {k: v for k, v in keys.items() if k not in untrained and not k.startswith(unread)}
 
 
