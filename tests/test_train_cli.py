@@ -280,7 +280,7 @@ def test_a_stopped_multirun_relaunched_with_resume_auto_ends_with_two_complete_r
     command = shlex.split(hint.split("relaunch it with resume=auto: ", 1)[1])
     assert command[:2] == ["evoctl", "train"] and "after checkpoint 1" in hint
     args = command[2:]
-    assert args == [*plain[:-1], "resume=auto", f"hydra.sweep.dir='{sweep.resolve()}'"]  # Hydra-quoted
+    assert args == [*plain[:-1], "resume=auto", f"hydra.sweep.dir={sweep.resolve()}"]  # plain: unquoted
 
     result = evoctl("train", *args, cwd=tmp_path)  # seed 0 goes on, seed 1 starts
     assert result.returncode == 0, result.stderr[-3000:]
@@ -705,7 +705,10 @@ def test_a_sweep_over_another_key_gives_each_job_its_own_directory(tmp_path):
     assert "is complete (resume=" in again.stdout + again.stderr
 
 
-@pytest.mark.parametrize("value", ["/a b/c=d,e", "/x(y)[z]", "/ü", "/it's", "/end\\", "/a\\'b", '/q"q'])
+@pytest.mark.parametrize(
+    "value",
+    ["/a b/c=d,e", "/x(y)[z]", "/ü", "/it's", "/end\\", "/a\\'b", '/q"q', "/tmp/run_1/a-b.c", "/1e3", "/"],
+)
 def test_hydra_quoting_gives_back_any_directory_name(value):
     from hydra.core.override_parser.overrides_parser import OverridesParser
 

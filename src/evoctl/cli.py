@@ -661,10 +661,16 @@ def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | No
     print(OmegaConf.to_yaml(node).rstrip("\n") if OmegaConf.is_config(node) else node)
 
 
+_PLAIN_PATH = re.compile(r"/[A-Za-z0-9_./-]*")  # an absolute path Hydra's grammar reads as it is: no quotes
+
+
 def _hydra_quoted(value: str) -> str:
-    """`value` as a quoted string of Hydra's override grammar, which refuses "=", ",", spaces, brackets and
-    more unquoted. In quotes a backslash escapes only a quote, so backslashes before a quote (or the closing
-    one) are doubled, then each quote escaped."""
+    """`value` as a string of Hydra's override grammar, which refuses "=", ",", spaces, brackets and more
+    unquoted: quoted unless it is a plain absolute path (a command to copy reads better without them). In
+    quotes a backslash escapes only a quote, so backslashes before a quote (or the closing one) are doubled,
+    then each quote escaped."""
+    if _PLAIN_PATH.fullmatch(value):
+        return value
     doubled = re.sub(r"(\\+)(?='|$)", lambda m: m.group(1) * 2, value)
     return "'" + doubled.replace("'", "\\'") + "'"
 
