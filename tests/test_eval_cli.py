@@ -464,7 +464,8 @@ def test_unknown_argument_fails_listing_the_valid_ones(tmp_path):
             ["runs=a", "checkpoint=last"],
             "checkpoint='last': must be an integer (a checkpoint step: the sections",
         ),
-        (["runs=a", "sweep"], "unknown argument 'sweep'"),
+        (["runs=a", "sweep"], "unknown argument 'sweep'; valid"),
+        (["multirun/2026-12-18"], "unknown argument 'multirun/2026-12-18' (a path is given as runs=<it>)"),
     ],
 )
 def test_bad_arguments(argv, message):

@@ -94,7 +94,8 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
     for arg in argv:
         key, sep, value = arg.partition("=")
         if not sep or key not in VALID_ARGS:
-            raise UsageError(f"unknown argument {arg!r}; valid arguments: {', '.join(VALID_ARGS)}")
+            path = " (a path is given as runs=<it>)" if not sep and ("/" in arg or Path(arg).exists()) else ""
+            raise UsageError(f"unknown argument {arg!r}{path}; valid arguments: {', '.join(VALID_ARGS)}")
         if key == "runs":
             runs += [part for part in value.split(",") if part]
         elif key == "episodes":
