@@ -78,6 +78,43 @@ def test_an_evaluation_holds_the_compiled_code_of_a_few_configs_only(sweep, monk
     evaluate.release_compiled()
 
 
+def test_a_configs_runs_are_evaluated_together_whatever_their_paths(tmp_path):
+    """Sorted by path a sweep's variants interleave (`mlp-seed0`, `mlp-seed0+<variant>`, `mlp-seed1`): the
+    evaluation takes each config's runs together, so one config's compiled code is held at a time."""
+    from omegaconf import OmegaConf
+
+    from evoctl.config import to_dict
+    from evoctl.evaluate import _evaluation_order
+
+    base = TrainConfig(budget=BudgetConfig(name="smoke"))
+    variant = dataclasses.replace(base, pgpe=dataclasses.replace(base.pgpe, generations=3))
+    runs = []
+    for seed in (0, 1):
+        for suffix, cfg in (("", base), ("+pgpe.generations=3", variant)):
+            run = tmp_path / f"mlp-seed{seed}{suffix}"
+            run.mkdir()
+            saved = OmegaConf.create(to_dict(dataclasses.replace(cfg, seed=seed)))
+            OmegaConf.save(saved, run / "config.yaml")
+            runs.append(run)
+    (tmp_path / "unreadable").mkdir()
+    (tmp_path / "unreadable" / "config.yaml").write_text("ppo: [")
+    runs = sorted([*runs, tmp_path / "unreadable"])
+    assert [p.name for p in runs] == [
+        "mlp-seed0",
+        "mlp-seed0+pgpe.generations=3",
+        "mlp-seed1",
+        "mlp-seed1+pgpe.generations=3",
+        "unreadable",
+    ]
+    assert [p.name for p in _evaluation_order(runs)] == [
+        "mlp-seed0",
+        "mlp-seed1",
+        "mlp-seed0+pgpe.generations=3",
+        "mlp-seed1+pgpe.generations=3",
+        "unreadable",
+    ]
+
+
 def damage_state(run: Path, step: int) -> None:
     """Truncates the array data files of checkpoint `step`'s state, as a copy cut short leaves them."""
     data = [p for p in (run / "checkpoints" / str(step) / "state").rglob("*") if p.is_file()]

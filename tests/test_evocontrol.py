@@ -80,7 +80,7 @@ def test_a_section_at_alpha_1_has_no_pgpe_phase(tmp_path, caplog):
     assert trainer.pgpe_sections == (1,)
     with caplog.at_level("INFO"):
         summary = run_training(cfg, tmp_path)
-    assert "(none in section 0: alpha 1 there)" in caplog.text
+    assert "(none in section 1: alpha 1 there)" in caplog.text  # counted from 1, as the log does
     with (tmp_path / "metrics.csv").open() as f:
         pgpe_rows = [(r["section"], r["alpha"]) for r in csv.DictReader(f) if r["phase"] == "pgpe"]
     assert pgpe_rows == [("1", "0.0")] * 2

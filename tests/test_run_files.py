@@ -82,3 +82,12 @@ def test_versions_json_records_the_commit_the_process_started_with(monkeypatch):
     later = train.environment_info()  # git would fail the test if it were asked again
     assert (later["git_commit"], later["git_dirty"]) == (first["git_commit"], first["git_dirty"])
     assert first["git_commit"] is None or len(first["git_commit"]) == 40
+
+
+def test_orbaxs_notice_of_a_save_waiting_for_the_last_is_muted():
+    """Orbax counts evoctl's own wait for each save as the next save's wait, and advises "checkpointing less
+    frequently": no advice a run can act on."""
+    record = lambda msg, *args: logging.LogRecord("absl", logging.WARNING, "", 0, msg, args, None)
+    wait = "Waiting for previous save to complete took %f seconds. If this number is high, consider"
+    assert not checkpoint._not_save_wait_notice(record(wait, 1.08))
+    assert checkpoint._not_save_wait_notice(record("Finished saving checkpoint %d", 2))

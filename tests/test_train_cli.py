@@ -608,7 +608,7 @@ def test_resume_auto_in_a_new_default_run_directory_says_it_is_a_fresh_run(tmp_p
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     (run,) = (tmp_path / "runs").iterdir()
     assert checkpoint.complete_steps(run) == [1]
-    assert f"the default one is new each time ({run}): this is a fresh run" in fresh.stdout
+    assert f"named by the time, is new ({run}): this is a fresh run" in fresh.stdout
     assert "give resume=<its directory>" in (run / "train.log").read_text()
 
 
@@ -660,6 +660,7 @@ def test_a_resume_waits_for_a_lock_held_from_another_host(tmp_path):
     assert short.returncode == 1 and "Traceback" not in short.stderr
     assert "in use by pid 1234 on crashed-node, training there now (after waiting 3 s)" in short.stderr
     assert "not on this host: waiting up to 3 s" in (run / "train.log").read_text()
+    assert "this is a fresh run" not in short.stdout  # resume=auto in a hydra.run.dir given: no note
 
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "EVOCTL_LOCK_WAIT_S": "300"}
     with open(tmp_path / "out.txt", "w") as out:
@@ -734,7 +735,7 @@ def test_a_diverging_run_is_warned_of_and_its_summary_stays_strict_json(tmp_path
     assert result.returncode == 0, result.stderr[-3000:]
     output = result.stderr + result.stdout
     assert output.count("training has diverged") == 1
-    assert "train/ppo/policy_loss, train/ppo/value_loss went non-finite in section 0's ppo phase" in output
+    assert "train/ppo/policy_loss, train/ppo/value_loss went non-finite in section 1/2's ppo phase" in output
     assert "the final evaluation's return is nan" in output
 
     def no_constants(name):

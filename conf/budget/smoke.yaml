@@ -1,7 +1,7 @@
 # @package _global_
 # A complete run in well under a minute on a CPU, for tests: every phase runs, nothing is learned. A section
-# (32 high-level steps) is shorter than an episode (63), so no episode ends in the first section's PPO:
-# its return reads n/a, and curves.png has one PPO point.
+# (32 high-level steps) is shorter than an episode (63), so on a task without termination (reacher1d) no
+# episode ends in the first section's PPO: its return reads n/a, and curves.png has one PPO point.
 budget:
   name: smoke
   hl_steps: 1024

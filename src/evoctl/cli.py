@@ -88,15 +88,18 @@ def _train(argv: list[str]) -> None:
             _discard_unused_run_dir()
             raise SystemExit(f"evoctl train: invalid config: {err}") from None
         enable_compilation_cache()
+        from omegaconf import OmegaConf
+
         from evoctl.train import run_training
 
         hydra_cfg = HydraConfig.get()
         sweep_dir = hydra_cfg.sweep.dir if hydra_cfg.mode.name == "MULTIRUN" else None
-        given_run_dir = any(o.lstrip("+").startswith("hydra.run.dir=") for o in hydra_cfg.overrides.hydra)
-        if train_cfg.resume == AUTO_RESUME and sweep_dir is None and not given_run_dir:
+        # a run directory named by the time (the default's ${now:}) is new each time
+        timed_run_dir = "${now:" in str(OmegaConf.to_container(hydra_cfg.run, resolve=False).get("dir"))
+        if train_cfg.resume == AUTO_RESUME and sweep_dir is None and timed_run_dir:
             logging.getLogger("evoctl.train").warning(
-                "resume=auto resumes the run in this job's hydra.run.dir, and the default one is new each "
-                "time (%s): this is a fresh run. To go on with a run, give resume=<its directory> (or "
+                "resume=auto resumes the run in this job's hydra.run.dir, and this one, named by the time, "
+                "is new (%s): this is a fresh run. To go on with a run, give resume=<its directory> (or "
                 "resume=auto hydra.run.dir=<its directory>)",
                 hydra_cfg.runtime.output_dir,
             )

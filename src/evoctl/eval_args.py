@@ -87,6 +87,14 @@ def _parse_bool(key: str, value: str) -> bool:
     return words[value.lower()]
 
 
+def _exists(path: str) -> bool:
+    """Path(path).exists(), False for a name the system refuses (longer than 255 bytes: ENAMETOOLONG)."""
+    try:
+        return Path(path).exists()
+    except OSError:
+        return False
+
+
 def parse_args(argv: Sequence[str]) -> EvalArgs:
     """`key=value` arguments -> EvalArgs. `runs` accumulates over repeats and commas; others: last wins."""
     runs: list[str] = []
@@ -94,7 +102,7 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
     for arg in argv:
         key, sep, value = arg.partition("=")
         if not sep or key not in VALID_ARGS:
-            path = " (a path is given as runs=<it>)" if not sep and ("/" in arg or Path(arg).exists()) else ""
+            path = " (a path is given as runs=<it>)" if not sep and ("/" in arg or _exists(arg)) else ""
             raise UsageError(f"unknown argument {arg!r}{path}; valid arguments: {', '.join(VALID_ARGS)}")
         if key == "runs":
             runs += [part for part in value.split(",") if part]

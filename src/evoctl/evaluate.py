@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
+from omegaconf import OmegaConf
 
 from evoctl import checkpoint, scores
 from evoctl.catalog import LOWLEVEL_OPTIONS
@@ -105,9 +106,7 @@ UNTRAINED_BUDGET_KEYS = {
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
     """The Trainer for evaluating a run of `cfg`, shared (with its compiled `evaluate`) by all runs that
     differ only in their seed; and the abstract TrainState (`jax.eval_shape`) their checkpoints fill."""
-    independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
-    budget = dataclasses.replace(cfg.budget, **UNTRAINED_BUDGET_KEYS)
-    key = dataclasses.replace(cfg, budget=budget, **independent)
+    key = _evaluation_config(cfg)
     if key not in _HELD:
         if len(_HELD) >= HELD_CONFIGS:
             release_compiled()
@@ -117,12 +116,37 @@ def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
     return _HELD[key]
 
 
+def _evaluation_config(cfg: TrainConfig) -> TrainConfig:
+    """`cfg` but for what its evaluation does not depend on (RUN_ONLY_FIELDS, UNTRAINED_BUDGET_KEYS): the key
+    of the evaluation trainer its runs share."""
+    independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
+    budget = dataclasses.replace(cfg.budget, **UNTRAINED_BUDGET_KEYS)
+    return dataclasses.replace(cfg, budget=budget, **independent)
+
+
+def _evaluation_order(run_dirs: list[Path]) -> list[Path]:
+    """run_dirs with the runs of one evaluation config together, the configs in the order of their first
+    run, each config's runs in their order (sorted by path: a sweep's `mlp-seed0`, `mlp-seed0+<variant>`,
+    `mlp-seed1`... interleave variants), so no more than one config at a time needs its compiled code
+    (HELD_CONFIGS). The config is each run's config.yaml; a run whose config.yaml does not read keeps a
+    place of its own (its restore says what is wrong)."""
+    groups: dict[object, list[Path]] = {}
+    for run_dir in run_dirs:
+        try:
+            saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE), resolve=True)
+            key: object = _evaluation_config(to_train_config(upgrade_saved_config(saved)))
+        except Exception:
+            key = run_dir
+        groups.setdefault(key, []).append(run_dir)
+    return [run_dir for members in groups.values() for run_dir in members]
+
+
 # The evaluation trainers built so far, by config, with their compiled `evaluate`. At most HELD_CONFIGS
 # are held: XLA:CPU maps each executable's code into memory of its own (about 420 mappings a config on
-# reacher1d), and a Table 3 evaluation of 14 envs x 7 methods in one process would hold some 41,000 at
-# reacher1d's size, near Linux's vm.max_map_count (65,530), where a process dies mid-way (as a sweep did:
-# cli._release_compiled). Run dirs are sorted, so a config's seeds mostly come
-# together and a release rarely costs a compilation twice.
+# reacher1d), and a Table 3 evaluation in one process (scripts/reproduce_table3.sh: 14 envs x 10 methods)
+# would hold some 59,000 at reacher1d's size, near Linux's vm.max_map_count (65,530), where a process dies
+# mid-way (as a sweep did: cli._release_compiled). `_evaluation_order` puts a config's runs together, so a
+# release costs no compilation twice.
 HELD_CONFIGS = 8
 _HELD: dict[TrainConfig, tuple[Trainer, TrainState]] = {}
 
@@ -396,7 +420,7 @@ def evaluate_runs(
     # count as two seeds and narrow the CI with the same episodes.
     trained: dict[tuple, tuple[Path, int]] = {}
     task = progress.add_task("checkpoints", total=len(run_dirs), status="")
-    for i, run_dir in enumerate(run_dirs, 1):
+    for i, run_dir in enumerate(_evaluation_order(run_dirs), 1):
         progress.update(task, status=run_dir.name)
         t0 = time.perf_counter()
         try:

@@ -464,7 +464,8 @@ def mismatched_budgets(episodes: pd.DataFrame, summary: pd.DataFrame) -> pd.Data
     """Per env whose J_best is a method of this evaluation: each EvoControl method some of whose runs were
     trained for other high-level steps (`budget_hl_steps`) than J_best's runs. Its R then compares trainings
     of unequal length, and when a method's runs share one budget no label says so. Columns env, method,
-    hl_steps, baseline, baseline_hl_steps (the distinct budgets, sorted, as `300000/1000000`)."""
+    hl_steps, baseline, baseline_hl_steps: a method's budget (one, as `budget.hl_steps` tells the labels of
+    its runs apart; joined, sorted, as `300000/1000000` should a frame hold several)."""
     steps = episodes.groupby(["env", "method"])["budget_hl_steps"].agg(
         lambda s: "/".join(str(int(v)) for v in sorted(s.unique()))
     )

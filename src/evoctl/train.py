@@ -332,7 +332,7 @@ def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dic
 
 def _sections_without_pgpe(trainer: Trainer) -> str:
     """The plan line's note of the sections at alpha 1, which have no PGPE phase (`Trainer.pgpe_sections`)."""
-    skipped = [k for k in range(trainer.cfg.budget.sections) if k not in trainer.pgpe_sections]
+    skipped = [k + 1 for k in range(trainer.cfg.budget.sections) if k not in trainer.pgpe_sections]  # from 1
     if not skipped:
         return ""
     return f" (none in section{'s' * (len(skipped) > 1)} {', '.join(map(str, skipped))}: alpha 1 there)"
@@ -593,11 +593,16 @@ def _restore_or_explain(
 ) -> tuple[TrainState, dict]:
     """restore_train_state, or a SystemExit naming the damaged checkpoint and the earlier ones to go
     back to (Orbax's own account of a corrupt file runs to thousands of lines)."""
+    return _read_or_explain(run_dir, step, lambda: restore_train_state(run_dir, step, template, meta))
+
+
+def _read_or_explain(run_dir: Path, step: int, read: Callable[[], Any]) -> Any:
+    """read() of checkpoint `step`, or the SystemExit of `_restore_or_explain`."""
     unmute = checkpoint.mute_read_failures()
     try:
-        state_and_meta = restore_train_state(run_dir, step, template, meta)
+        result = read()
         unmute()
-        return state_and_meta
+        return result
     except Exception as err:  # left muted: the failed reads go on printing for a while, and the run ends
         earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
         where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
@@ -667,12 +672,13 @@ def _is_complete(run_dir: Path, saved: TrainConfig, step: int) -> bool:
 
 
 def _check_final_checkpoint(saved: TrainConfig, run_dir: Path, step: int) -> None:
-    """A complete run's last checkpoint restores (its policies are the run's result: `evoctl eval` reads
-    them), else a SystemExit naming it and the earlier one a resume would train the rest from. Its template
-    comes from a trace, with no compilation: 2 s on a 2-core CPU (3.8 -> 5.8 s for a smoke pd run)."""
-    meta = _checked_meta(saved, run_dir, step)
-    trainer = Trainer(dataclasses.replace(saved, resume=None, devices=None))  # devices: shapes only
-    _restore_or_explain(run_dir, step, jax.eval_shape(trainer.init, jax.random.PRNGKey(saved.seed)), meta)
+    """A complete run's last checkpoint reads (its policies are the run's result: `evoctl eval` reads
+    them), else a SystemExit naming it and the earlier one a resume would train the rest from. Its meta and
+    raw leaves are read, with no template to build (no env, no trace)."""
+    _checked_meta(saved, run_dir, step)
+    _read_or_explain(
+        run_dir, step, lambda: (checkpoint.restore(run_dir, step), checkpoint.restore_leaves(run_dir, step))
+    )
 
 
 def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
@@ -985,7 +991,12 @@ def _train_in(
         state, meta = _restore_or_explain(run_dir, start, state, meta)
         counters = meta["counters"]
         resumed_from = [*meta.get("resumed_from", []), start]
-        log.info("resuming %s from checkpoint %d: section %d/%d next", run_dir, start, start + 1, sections)
+        log.info(
+            "resuming %s from checkpoint %d: %s next",
+            run_dir,
+            start,
+            f"section {start + 1}/{sections}" if start < sections else "the final evaluation",
+        )
 
     ckpt = checkpoint.RunCheckpointer(run_dir)
     # TensorBoard hides what an interrupted attempt logged after the checkpoint (whose last row has sim_steps
@@ -1066,10 +1077,12 @@ def _train_in(
         if not diverged and (keys := _diverged(rows)):
             diverged = True
             log.warning(
-                "training has diverged: %s went non-finite in section %d's %s phase (a learning rate or "
-                "pgpe.init_stdev too large?); the run goes on, and metrics.csv shows from where",
+                "training has diverged: %s went non-finite in section %d/%d's %s phase (a learning rate or "
+                "pgpe.init_stdev too large?); the run goes on, and metrics.csv shows from where (its "
+                "section counts from 0)",
                 ", ".join(keys),
-                section,
+                section + 1,
+                sections,
                 phase,
             )
 
