@@ -674,7 +674,8 @@ def _is_complete(run_dir: Path, saved: TrainConfig, step: int) -> bool:
 def _check_final_checkpoint(saved: TrainConfig, run_dir: Path, step: int) -> None:
     """A complete run's last checkpoint reads (its policies are the run's result: `evoctl eval` reads
     them), else a SystemExit naming it and the earlier one a resume would train the rest from. Its meta and
-    raw leaves are read, with no template to build (no env, no trace)."""
+    raw leaves are read, with no template to build (no env, no trace): 0.25 s for a smoke pd run on a
+    2-core CPU (the command's 3.55 s -> 3.8 s)."""
     _checked_meta(saved, run_dir, step)
     _read_or_explain(
         run_dir, step, lambda: (checkpoint.restore(run_dir, step), checkpoint.restore_leaves(run_dir, step))
