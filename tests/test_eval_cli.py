@@ -217,6 +217,7 @@ def test_outputs_have_exactly_the_listed_columns(evaluated):
     assert record["args"]["reference"] is None and not any("reference=" in line for line in table)
     assert record["runs_scored"] == sorted(episodes["run_dir"].unique())
     assert len(record["not_evaluated"]) == 5  # the broken/ runs and empty/ (test_bad_runs_...)
+    assert record["budget_mismatches"] == []  # one budget
     assert record["environment"]["packages"]["jax"] and "git_commit" in record["environment"]
 
 
@@ -428,6 +429,10 @@ def test_evocontrol_scored_against_a_baseline_of_another_budget_is_flagged(evalu
     note = "reacher1d: mlp for 1024, J_best's pd for 2048"
     assert note in result.stderr and "R compares trainings of unequal length" in result.stderr
     assert note in (out / "table.md").read_text()
+    mismatch = {"env": "reacher1d", "method": "mlp", "hl_steps": "1024", "baseline": "pd"}
+    assert json.loads((out / "eval.json").read_text())["budget_mismatches"] == [
+        {**mismatch, "baseline_hl_steps": "2048"}
+    ]
     episodes = pd.read_csv(out / "episodes.csv")
     assert episodes.groupby("method")["budget_hl_steps"].unique().map(list).to_dict() == {
         "mlp": [1024],

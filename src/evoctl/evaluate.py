@@ -646,7 +646,8 @@ def write_outputs(
             f"{table.rstrip()}\n\nA variant's label names the fewest keys that tell its method's runs apart; "
             f"they differ in more (eval.json's `method_configs`): {every}.\n"
         )
-    if args.reference is None and (note := budget_note(scores.mismatched_budgets(episodes, summary))):
+    mismatched = scores.mismatched_budgets(episodes, summary) if args.reference is None else None
+    if mismatched is not None and (note := budget_note(mismatched)):
         table = f"{table.rstrip()}\n\n{note}\n"
     (args.out / "table.md").write_text(table)
     plot_scores(summary, args.out / "scores.png", fixed_references=args.reference is not None)
@@ -665,6 +666,8 @@ def write_outputs(
         "runs_scored": sorted(episodes["run_dir"].astype(str).unique()),
         "not_evaluated": not_evaluated,
         "method_configs": variants or {},  # per variant label, every key its method's runs differ in
+        # EvoControl methods trained for other high-level steps than J_best's baseline (`budget_note`)
+        "budget_mismatches": [] if mismatched is None else mismatched.to_dict("records"),
         "reference_origin": origin,  # episodes, seed, checkpoint of the eval that wrote args.reference
         "environment": environment_info(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -807,7 +810,7 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                 "return; train the baselines longer)",
             )
         summary = scores.compute_summary(method_returns, references)
-        if fixed is None and (note := budget_note(scores.mismatched_budgets(episodes, summary))):
+        if args.reference is None and (note := budget_note(scores.mismatched_budgets(episodes, summary))):
             log.warning("%s", note)
         for weak in scores.uncertain_references(summary).itertuples():
             log.warning(
