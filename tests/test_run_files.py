@@ -91,3 +91,37 @@ def test_orbaxs_notice_of_a_save_waiting_for_the_last_is_muted():
     wait = "Waiting for previous save to complete took %f seconds. If this number is high, consider"
     assert not checkpoint._not_save_wait_notice(record(wait, 1.08))
     assert checkpoint._not_save_wait_notice(record("Finished saving checkpoint %d", 2))
+
+
+def test_a_stop_line_goes_to_the_log_files_alone_and_never_waits_on_a_held_one(tmp_path, capsys):
+    import threading
+    import time
+
+    from evoctl.train import log_to_files
+
+    held, free = (logging.FileHandler(tmp_path / name, delay=True) for name in ("held.log", "free.log"))
+    root = logging.getLogger()
+    root.addHandler(held), root.addHandler(free)
+    taken, done = threading.Event(), threading.Event()
+
+    def hold():
+        with held.lock:
+            taken.set()
+            done.wait(30)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    try:
+        taken.wait(30)
+        start = time.monotonic()
+        log_to_files("evoctl train: interrupted after checkpoint 1")
+        assert time.monotonic() - start < 5  # the held one passed over after a second
+    finally:
+        done.set()
+        holder.join()
+        for handler in (held, free):
+            root.removeHandler(handler)
+            handler.close()
+    assert (tmp_path / "free.log").read_text() == "evoctl train: interrupted after checkpoint 1\n"
+    assert not (tmp_path / "held.log").exists()
+    assert capsys.readouterr().out == ""  # not the console's

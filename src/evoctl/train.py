@@ -374,11 +374,15 @@ class Terminated(KeyboardInterrupt):
 def log_to_files(line: str) -> None:
     """`line`, at WARNING, into the log files alone (train.log: Hydra's file handler). The stop lines go to
     stderr as they are; without this train.log would end at a progress line, as if the run had been cut
-    off."""
+    off. A handler whose lock another thread holds for a second is passed over: the quit-at-once calls this
+    from the watcher thread, and must not wait on it."""
     record = log.makeRecord(log.name, logging.WARNING, __file__, 0, line, None, None)
     for handler in logging.getLogger().handlers:
-        if isinstance(handler, logging.FileHandler):
-            handler.handle(record)
+        if isinstance(handler, logging.FileHandler) and handler.lock.acquire(timeout=1.0):
+            try:
+                handler.emit(record)
+            finally:
+                handler.lock.release()
 
 
 class _StopSignals:
