@@ -63,8 +63,8 @@ def sweep(tmp_path_factory) -> Path:
 @pytest.mark.skipif(not Path("/proc/self/maps").is_file(), reason="counts Linux's memory mappings")
 def test_an_evaluation_holds_the_compiled_code_of_a_few_configs_only(sweep, monkeypatch):
     """On a CPU each config's compiled evaluation holds memory mappings of its own (about 420 on reacher1d):
-    an evaluation of Table 3's 98 configs in one process kept them all and came near Linux's 65,530. Past
-    HELD_CONFIGS they are released, and a config evaluated again after its release scores the same."""
+    kept them all, Table 3's 140 configs in one process would come near Linux's 65,530. Past HELD_CONFIGS
+    they are released, and a config evaluated again after its release scores the same."""
     monkeypatch.setattr(evaluate, "HELD_CONFIGS", 1)
     mappings = lambda: len(Path("/proc/self/maps").read_text().splitlines())
     after, returns = [], []

@@ -27,7 +27,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
-from omegaconf import OmegaConf
 
 from evoctl import checkpoint, scores
 from evoctl.catalog import LOWLEVEL_OPTIONS
@@ -45,7 +44,7 @@ from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
 from evoctl.eval_args import LOG_FILE, OUTPUT_FILES, RANDOM_CACHE_FILE, EvalArgs, prepare
 from evoctl.plots import plot_scores, plot_training_curves
-from evoctl.train import Trainer, TrainState, environment_info, restore_train_state
+from evoctl.train import Trainer, TrainState, environment_info, load_saved_config, restore_train_state
 
 log = logging.getLogger("evoctl.eval")
 
@@ -133,8 +132,7 @@ def _evaluation_order(run_dirs: list[Path]) -> list[Path]:
     groups: dict[object, list[Path]] = {}
     for run_dir in run_dirs:
         try:
-            saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE), resolve=True)
-            key: object = _evaluation_config(to_train_config(upgrade_saved_config(saved)))
+            key: object = _evaluation_config(load_saved_config(run_dir)[0])
         except Exception:
             key = run_dir
         groups.setdefault(key, []).append(run_dir)
@@ -621,10 +619,12 @@ def write_outputs(
     not_evaluated: list[str],
     origin: dict | None = None,
     variants: dict[str, dict] | None = None,
+    mismatched: pd.DataFrame | None = None,
 ) -> list[str]:
     """Writes OUTPUT_FILES into args.out; returns those written (the curves' figures need metrics.csv).
     not_evaluated: a line per run found but not scored, for eval.json; origin: `reference_origin` of
-    args.reference; variants: `variant_configs`."""
+    args.reference; variants: `variant_configs`; mismatched: `scores.mismatched_budgets` (None with a
+    reference=, whose J_best's budget is not seen)."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
     episodes.to_csv(args.out / "episodes.csv", index=False)
     summary.to_csv(args.out / "summary.csv", index=False)
@@ -646,7 +646,6 @@ def write_outputs(
             f"{table.rstrip()}\n\nA variant's label names the fewest keys that tell its method's runs apart; "
             f"they differ in more (eval.json's `method_configs`): {every}.\n"
         )
-    mismatched = scores.mismatched_budgets(episodes, summary) if args.reference is None else None
     if mismatched is not None and (note := budget_note(mismatched)):
         table = f"{table.rstrip()}\n\n{note}\n"
     (args.out / "table.md").write_text(table)
@@ -810,7 +809,8 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                 "return; train the baselines longer)",
             )
         summary = scores.compute_summary(method_returns, references)
-        if args.reference is None and (note := budget_note(scores.mismatched_budgets(episodes, summary))):
+        mismatched = scores.mismatched_budgets(episodes, summary) if fixed is None else None
+        if mismatched is not None and (note := budget_note(mismatched)):
             log.warning("%s", note)
         for weak in scores.uncertain_references(summary).itertuples():
             log.warning(
@@ -821,7 +821,7 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
                 weak.half_width,
             )
         try:
-            written = write_outputs(episodes, summary, args, problems + skipped, origin, variants)
+            written = write_outputs(episodes, summary, args, problems + skipped, origin, variants, mismatched)
         except OSError as err:  # out made read-only, or full, during the evaluation
             where = err.filename or args.out
             raise SystemExit(f"evoctl eval: cannot write {where} ({err.strerror or err})") from None

@@ -556,17 +556,23 @@ def long_on_cpu_warning(total_sim: int, backend: str) -> str | None:
     )
 
 
+def load_saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
+    """The run's config.yaml, upgraded, and the keys the upgrade added (`config.keys_added_since`); raises
+    whatever reading or building it raises."""
+    saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
+    if not isinstance(saved, dict) or not saved:
+        raise ValueError("empty, or not a mapping of keys")
+    return to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
+
+
 def _saved_config(run_dir: Path) -> tuple[TrainConfig, set[str]]:
-    """The run's saved config, upgraded, and the keys the upgrade added (`config.keys_added_since`)."""
+    """`load_saved_config` of a run to resume, or a SystemExit saying what is wrong."""
     try:
         checkpoint.check_run_dir(run_dir, need_checkpoint=False)
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     try:
-        saved = OmegaConf.to_container(OmegaConf.load(run_dir / checkpoint.CONFIG_FILE))
-        if not isinstance(saved, dict) or not saved:
-            raise ValueError("empty, or not a mapping of keys")
-        return to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
+        return load_saved_config(run_dir)
     except Exception as err:
         raise SystemExit(
             f"evoctl train: {run_dir / checkpoint.CONFIG_FILE} is not a config this evoctl can build "
@@ -680,10 +686,9 @@ def _check_final_checkpoint(saved: TrainConfig, run_dir: Path, step: int) -> Non
     them), else a SystemExit naming it and the earlier one a resume would train the rest from. Its meta and
     raw leaves are read, with no template to build (no env, no trace): 0.25 s for a smoke pd run on a
     2-core CPU (the command's 3.55 s -> 3.8 s)."""
-    _checked_meta(saved, run_dir, step)
-    _read_or_explain(
-        run_dir, step, lambda: (checkpoint.restore(run_dir, step), checkpoint.restore_leaves(run_dir, step))
-    )
+    if _checked_meta(saved, run_dir, step) is None:  # its meta does not read: the restore says why
+        _read_or_explain(run_dir, step, lambda: checkpoint.restore(run_dir, step))
+    _read_or_explain(run_dir, step, lambda: checkpoint.restore_leaves(run_dir, step))
 
 
 def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
