@@ -7,9 +7,11 @@
 #   PYTHON=.venv/bin/python ENVS=reacher1d METHODS="mlp pd" SEEDS=0 TRAIN_ARGS=budget=smoke EPISODES=16 \
 #     JAX_PLATFORMS=cpu bash scripts/gpu_results.sh                # a dry run on a CPU
 #
-# A run that would start with less than RUN_S seconds left is not started; one stopped at the deadline keeps its
-# latest checkpoint, which eval scores as unfinished (n_unfinished in summary.csv, † in table.md). The eval's time is reserved
-# (EVAL_S). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz
+# The eval's time is reserved as it grows: EVAL_S (its start and each env's random reference) plus EVAL_RUN_S per
+# run started (measured on an H100 at 128 episodes: about 20 s + 15 s per env, then 14-22 s per run). A run that
+# would start with less than RUN_S seconds left before that reserve is not started; when a new start makes the
+# reserve overtake the runs still going, they are stopped (SIGTERM) then. A run stopped keeps its latest
+# checkpoint, which eval scores as unfinished (n_unfinished in summary.csv, † in table.md). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz
 # (every log and run directory less its checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
@@ -19,7 +21,8 @@ set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
-RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-120}; EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
+RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-50}; EVAL_RUN_S=${EVAL_RUN_S:-25}; EPISODES=${EPISODES:-128}
+TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
 [[ $JOBS =~ ^[1-9][0-9]*$ ]] || { echo "JOBS must be a positive integer, got '$JOBS'"; exit 2; }
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W/runs"
@@ -33,22 +36,39 @@ fi
 train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name>.log, a line when it ends
   local name=$1 seconds=$2; shift 2
   env XLA_PYTHON_CLIENT_PREALLOCATE=false "${memory[@]}" timeout "$seconds" "$PY" -m evoctl train "$@" \
-    hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1
+    hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1 &
+  echo $! > "$W/$name.pid"  # timeout's pid: a SIGTERM to it reaches the training
+  wait $!
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
+  rm -f "$W/$name.pid"
+}
+started=0
+reserve() { echo $((EVAL_S + EVAL_RUN_S * started)); }  # the eval's time for the runs started so far
+wait_for() {  # wait_for <n>: until at most n trainings run, stopping them all once the eval's reserve is due
+  while [ "$(jobs -rp | wc -l)" -gt "$1" ]; do
+    if [ "$(left)" -le "$(reserve)" ] && compgen -G "$W/*.pid" > /dev/null; then
+      echo "stopping the runs still going at $(($(date +%s) - t0)) s: the eval of $started runs needs $(reserve) s"
+      # shellcheck disable=SC2046  # one pid per file
+      kill -TERM $(cat "$W"/*.pid) 2>/dev/null
+      rm -f "$W"/*.pid
+    fi
+    sleep 1
+  done
 }
 for seed in $SEEDS; do
   for env in $ENVS; do
     for method in $METHODS; do
-      while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n; done
+      wait_for $((JOBS - 1))
       name=$env-$method-seed$seed
-      avail=$(($(left) - EVAL_S))
+      avail=$(($(left) - EVAL_S - EVAL_RUN_S * (started + 1)))
       if [ "$avail" -lt "$RUN_S" ]; then echo "$name: not started, $(left) s left"; continue; fi
+      started=$((started + 1))
       # shellcheck disable=SC2086  # TRAIN_ARGS: Hydra overrides, one word each
       train "$name" "$avail" env="$env" lowlevel="$method" seed="$seed" $TRAIN_ARGS &
     done
   done
 done
-wait
+wait_for 0
 eval_s=$(left); [ "$eval_s" -ge 1 ] || eval_s=1  # timeout 0 would mean none
 timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" > "$W/eval.log" 2>&1
 echo "eval: rc $? at $(($(date +%s) - t0)) s"

@@ -1,16 +1,22 @@
 """scripts/gpu_results.sh, dry-run on the CPU: the device call it is written for has no second chance.
 
-What must hold there: runs train, eval scores what finished, and $OUT holds at most 8 files (all the device
-machine returns), the logs and run directories packed without their checkpoints.
+What must hold there: runs train, the eval's time is kept for it (runs still going when the reserve for the
+runs started comes due are stopped), eval scores what was trained, and $OUT holds at most 8 files (all the
+device machine returns), the logs and run directories packed without their checkpoints. And
+scripts/determinism.py, which asks the card whether an env's physics agrees bit for bit between processes:
+on the CPU it must.
 """
 
 import tarfile
 
-from evoctl_cli import run_gpu_script
+from evoctl_cli import SCRIPTS, run_gpu_script, run_python
 
 
-def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
+def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
     out = tmp_path / "out"
+    # Trainings far longer than the budget (a section every 512 high-level steps, 200 of them): run 1 starts
+    # with 200 - 80 - 20 = 100 s, run 2 with 80 s; once both run the eval needs 80 + 2 x 20 s, so run 1 is
+    # stopped at about 80 s rather than at its own 100 s timeout, and the eval gets about 120 s.
     proc = run_gpu_script(
         "gpu_results.sh",
         tmp_path,
@@ -19,15 +25,18 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
         METHODS="torque pd",
         JOBS="2",
         SEEDS="0",
-        TRAIN_ARGS="budget=smoke",
+        TRAIN_ARGS="budget=smoke budget.hl_steps=102400 budget.sections=200",
         EPISODES="4",
         RUN_S="5",
-        EVAL_S="200",
-        BUDGET_S="500",
+        EVAL_S="80",
+        EVAL_RUN_S="20",
+        BUDGET_S="200",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    for name in ("reacher1d-torque-seed0", "reacher1d-pd-seed0"):  # JOBS=2
-        assert f"{name}: rc 0" in proc.stdout, proc.stdout
+    assert "stopping the runs still going at" in proc.stdout, proc.stdout
+    assert "the eval of 2 runs needs 120 s" in proc.stdout, proc.stdout
+    assert "reacher1d-torque-seed0: rc 143" in proc.stdout, proc.stdout  # stopped, not its timeout's 124
+    assert "reacher1d-pd-seed0: rc 1" in proc.stdout, proc.stdout  # its own timeout (124) or the stop (143)
     assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert returned == [
@@ -41,9 +50,27 @@ def test_gpu_results_trains_evaluates_and_returns_few_files(tmp_path):
         "table.md",
     ]
     assert "| reacher1d |" in (out / "table.md").read_text()
-    assert (out / "summary.csv").read_text().count("reacher1d,") == 2
+    summary = (out / "summary.csv").read_text().splitlines()
+    assert summary[0].split(",")[4] == "n_unfinished"
+    assert sorted(row.split(",")[:5] for row in summary[1:]) == [  # both scored, by their latest checkpoints
+        ["reacher1d", method, "1", "1", "1"] for method in ("pd", "torque")
+    ]
     with tarfile.open(out / "results.tgz") as tgz:
         names = tgz.getnames()
-    assert "./runs/reacher1d-torque-seed0/summary.json" in names
+    assert "./runs/reacher1d-torque-seed0/.hydra/config.yaml" in names
     assert "./reacher1d-torque-seed0.log" in names and "./eval.log" in names
     assert not any("checkpoints" in name for name in names)
+
+
+def test_determinism_script_finds_the_cpu_reproducible():
+    proc = run_python(
+        str(SCRIPTS / "determinism.py"),
+        *("--env", "reacher1d", "--batch", "8", "--steps", "20", "--processes", "2"),
+        "--xla-flags=--xla_gpu_deterministic_ops=true",  # a GPU flag; the CPU's XLA accepts and ignores it
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    checksums = {line.split("'checksum': ")[1].split(",")[0] for line in lines if line.startswith("process ")}
+    assert len(checksums) == 1 and len(lines) == 3, proc.stdout
+    assert lines[-1].endswith("--xla_gpu_deterministic_ops=true': the same in every process"), proc.stdout

@@ -1,0 +1,99 @@
+"""Does an env's physics give the same numbers in two processes? One jitted scan of random-action steps from
+a fixed key, in several fresh processes at once; prints each process's returns' checksum and its rate
+(indicative only: the processes share the device).
+
+    python scripts/determinism.py --env ant                          # 2 processes, XLA_FLAGS as they are
+    python scripts/determinism.py --env ant --xla-flags=--xla_gpu_deterministic_ops=true
+
+On a CPU the processes agree bit for bit. On a GPU, XLA's scatter-adds (MJX's constraint assembly) use atomics
+whose order varies from run to run, and its autotuner may pick other GEMM kernels in another process: the
+checksums can differ from the first step on, and a contact-rich task's chaos grows that into another
+training (docs/performance.md, "Reproducibility on the GPU").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+
+def one_process(env_name: str, batch: int, steps: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from evoctl.envs.registry import make_env
+
+    env = make_env(env_name)
+
+    @jax.jit
+    def rollout(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, batch))
+
+        def body(carry, key_step):
+            state, total = carry
+            action = jax.random.uniform(key_step, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            state = jax.vmap(env.step)(state, action)
+            return (state, total + state.reward), None
+
+        (state, total), _ = jax.lax.scan(body, (state, jnp.zeros(batch)), jax.random.split(key, steps))
+        return total
+
+    compiled = rollout.lower(jax.random.PRNGKey(0)).compile()
+    compiled(jax.random.PRNGKey(0)).block_until_ready()
+    t0 = time.perf_counter()
+    total = np.asarray(compiled(jax.random.PRNGKey(0)))
+    seconds = time.perf_counter() - t0
+    return {
+        "device": jax.devices()[0].device_kind,
+        "checksum": total.astype(np.float64).sum().hex(),
+        "mean_return": float(total.mean()),
+        "sim_steps_per_s": batch * steps / seconds,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--env", default="ant")
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--steps", type=int, default=500, help="simulator steps of the scan")
+    parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--xla-flags", default=None, help="appended to XLA_FLAGS in each process")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(one_process(args.env, args.batch, args.steps)))
+        return
+    env = dict(os.environ)
+    if args.xla_flags:
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {args.xla_flags}".strip()
+    command = [sys.executable, __file__, "--child", "--env", args.env, "--batch", str(args.batch)]
+    command += ["--steps", str(args.steps)]
+    # The processes run at once (their compiles overlap), each taking device memory as it needs it, not 75%.
+    env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    children = [
+        subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(args.processes)
+    ]
+    results = []
+    for i, child in enumerate(children):
+        stdout, stderr = child.communicate()
+        if child.returncode != 0:
+            sys.exit(f"process {i} failed:\n{stderr[-2000:]}")
+        results.append(json.loads(stdout.strip().splitlines()[-1]))
+        print(f"process {i}: {results[-1]}", flush=True)
+    same = len({r["checksum"] for r in results}) == 1
+    flags = env.get("XLA_FLAGS", "")
+    print(f"{args.env} x {args.batch} envs x {args.steps} steps, XLA_FLAGS={flags!r}: ", end="")
+    print("the same in every process" if same else "processes DIFFER")
+    sys.exit(0 if same else 1)
+
+
+if __name__ == "__main__":
+    main()
