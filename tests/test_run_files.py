@@ -84,6 +84,20 @@ def test_versions_json_records_the_commit_the_process_started_with(monkeypatch):
     assert first["git_commit"] is None or len(first["git_commit"]) == 40
 
 
+def test_versions_json_records_the_settings_that_change_numbers(monkeypatch):
+    """XLA_FLAGS decides whether a GPU run is reproducible (--xla_gpu_deterministic_ops): a run records it,
+    with JAX's and evoctl's settings, and nothing else of the environment."""
+    from evoctl import train
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")
+    monkeypatch.setenv("SECRET_TOKEN", "not recorded")
+    info = train.environment_info()
+    assert info["environment"]["XLA_FLAGS"] == "--xla_gpu_deterministic_ops=true"
+    assert info["environment"]["JAX_PLATFORMS"] == "cpu"  # conftest's
+    assert all(k.startswith(("XLA_", "JAX_", "CUDA_VISIBLE_DEVICES", "EVOCTL_")) for k in info["environment"])
+    assert info["device_kind"] == "cpu"
+
+
 def test_orbaxs_notice_of_a_save_waiting_for_the_last_is_muted():
     """Orbax counts evoctl's own wait for each save as the next save's wait, and advises "checkpointing less
     frequently": no advice a run can act on."""

@@ -255,8 +255,15 @@ def _source_commit() -> tuple[str | None, bool | None]:
         return None, None
 
 
+# Environment variables that change a run's numbers or speed: XLA's flags (--xla_gpu_deterministic_ops:
+# whether a GPU run is reproducible bit for bit, docs/performance.md), JAX's settings, the devices made
+# visible, evoctl's compilation cache
+_RECORDED_ENV_PREFIXES = ("XLA_", "JAX_", "CUDA_VISIBLE_DEVICES", "EVOCTL_")
+
+
 def environment_info() -> dict:
-    """Package versions, git commit of evoctl's source (None outside a checkout), devices."""
+    """Package versions, git commit of evoctl's source (None outside a checkout), devices (and their kind),
+    and the environment variables of _RECORDED_ENV_PREFIXES that are set."""
     versions = {}
     for name in VERSIONED_PACKAGES:
         try:
@@ -269,6 +276,8 @@ def environment_info() -> dict:
         "git_commit": commit,
         "git_dirty": dirty,
         "devices": [str(d) for d in jax.devices()],
+        "device_kind": jax.devices()[0].device_kind,
+        "environment": {k: v for k, v in sorted(os.environ.items()) if k.startswith(_RECORDED_ENV_PREFIXES)},
     }
 
 
