@@ -235,7 +235,8 @@ def main() -> None:
         action="append",
         default=[],
         metavar="N",
-        help="also time the PPO phase with the high-level step scan unrolled N steps (repeatable)",
+        help="also time the PGPE and PPO phases with the high-level step's substep scan unrolled N steps "
+        "(repeatable; BiLevelEnv.unroll, which both phases share)",
     )
     parser.add_argument("--no-pgpe", action="store_true", help="skip the PGPE phase")
     parser.add_argument(
@@ -318,7 +319,11 @@ def main() -> None:
         variants.append((f"unroll={unroll}", unrolled))
     for variant, variant_trainer in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
+        unrolled = variant.startswith("unroll=")  # the ppo.* variants leave the PGPE phase as it is
         result["ppo_variants"][variant] = {
+            "pgpe_phase": pgpe_phase(variant_trainer, variant_state, args.repeats)
+            if unrolled and variant_trainer.trainable
+            else None,
             "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats)[0],
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),
         }
@@ -335,6 +340,7 @@ def main() -> None:
     ]
     for variant, timed in result["ppo_variants"].items():
         rows += [
+            (f"PGPE phase, {variant}", timed["pgpe_phase"]),
             (f"PPO rollouts alone, {variant}", timed["ppo_rollouts"]),
             (f"PPO phase, {variant}", timed["ppo_phase"]),
         ]
@@ -369,6 +375,9 @@ def main() -> None:
         f"ends on {done_rates['hl_steps_with_a_done']:.0%} of them"
     )
     for variant, timed in result["ppo_variants"].items():
+        if result["raw_pgpe_batch"] and timed["pgpe_phase"]:
+            ratio = timed["pgpe_phase"]["sim_steps_per_s"] / result["raw_pgpe_batch"]["sim_steps_per_s"]
+            lines.append(f"PGPE / raw with {variant}: {ratio:.1%}")
         if result["raw_ppo_batch"]:
             ratio = timed["ppo_phase"]["sim_steps_per_s"] / result["raw_ppo_batch"]["sim_steps_per_s"]
             lines.append(f"PPO / raw with {variant}: {ratio:.1%}")

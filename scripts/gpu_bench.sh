@@ -14,7 +14,8 @@
 #    PPO rollouts: bench_$ENV_profile.md), persistent cache cold
 # 2. a paper-scale `evoctl train env=$ENV lowlevel=mlp` (wall_s in its summary.json), cache cold
 # 3. BASELINE_SRC's phases (bench.py --no-raw), when given
-# 4. A/Bs of the PPO phase in one process: the high-level step's scan unrolled 2 steps, no start pool
+# 4. A/Bs in one process: the high-level step's substep scan unrolled 2 steps (the PGPE and PPO phases),
+#    the PPO phase without its start pool
 # 5. bench.py --no-raw under XLA_FLAGS=--xla_gpu_triton_gemm_any=true (a GPU flag: skipped without nvidia-smi)
 # 6. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
 # 7. the same training at seed 1: the persistent cache warm

@@ -68,3 +68,7 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     for variant in ("unroll=2", "start_pool=false"):
         assert variants["ppo_variants"][variant]["ppo_phase"]["sim_steps_per_s"] > 0, variant
         assert f"| PPO phase, {variant} | 32 |" in table, table
+    # the unroll is the bi-level step's, shared by PGPE: its PGPE phase is timed too (pop 8 x 4 rollouts)
+    assert variants["ppo_variants"]["unroll=2"]["pgpe_phase"]["sim_steps_per_s"] > 0
+    assert "| PGPE phase, unroll=2 | 32 |" in table, table
+    assert variants["ppo_variants"]["start_pool=false"]["pgpe_phase"] is None
