@@ -3,6 +3,7 @@ plus its command line and run discovery in-process."""
 
 import dataclasses
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from evoctl_cli import run_evoctl
 from evoctl import checkpoint, evaluate, scores
 from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env, make_options
+from evoctl.episode_cache import EpisodeCache, cache_key
 from evoctl.eval_args import UsageError, find_runs, parse_args
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
@@ -340,6 +342,85 @@ def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     )
     assert once.stderr.count(": return ") == 1  # one evaluation's rollouts, not two
     assert pd.read_csv(root / "out_e" / "episodes.csv")["run_dir"].unique().tolist() == [str(pd_run)]
+
+
+@pytest.mark.slow
+def test_a_checkpoint_already_rolled_out_into_out_is_read_from_its_cache(evaluated):
+    """A call killed part way, or called again, reuses out/episode_cache.csv: the same rows, bit for bit,
+    without the rollouts; a checkpoint whose files changed since is rolled out again."""
+    root, _ = evaluated
+    out = root / "out_cache"
+    shutil.copytree(root / "out_a", out)  # holds the cache of out_a's call
+    mlp_run = root / "sweep" / RUNS[0]
+    state_file = next(p for p in (mlp_run / "checkpoints" / "2").rglob("*") if p.is_file())
+    stat = state_file.stat()
+    os.utime(state_file, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1))  # another file there now
+    again = evoctl("eval", f"runs={root / 'sweep'}", f"episodes={EPISODES}", f"out={out}", "overwrite=true")
+    assert again.returncode == 0, again.stderr[-3000:]
+    log = [line for line in again.stderr.splitlines() if ": return " in line]
+    assert len(log) == 3, again.stderr
+    for line in log:
+        assert (f"(cached in {out / 'episode_cache.csv'})" in line) == (RUNS[0] not in line), line
+    before = pd.read_csv(root / "out_a" / "episodes.csv")
+    after = pd.read_csv(out / "episodes.csv")
+    pd.testing.assert_frame_equal(
+        after, before[before["run_dir"].isin(set(after["run_dir"]))].reset_index(drop=True)
+    )
+    cache = pd.read_csv(out / "episode_cache.csv")
+    assert cache.groupby("cache_key").size().tolist() == [EPISODES] * cache["cache_key"].nunique()
+    # out_a's four rolled out (the sweep's three, and broken/copy-of-pd, outdone after its rollouts), and the
+    # mlp checkpoint with its new file
+    assert cache["cache_key"].nunique() == 5
+
+
+def test_the_episode_cache_round_trips_and_a_bad_one_costs_only_itself(tmp_path, caplog):
+    rows = pd.DataFrame(
+        {
+            "env": "reacher1d",
+            "method": "pd",
+            "seed": 0,
+            "run_dir": "runs/a",
+            "checkpoint_step": 2,
+            "budget_sections": 2,
+            "budget_hl_steps": 1024,
+            "episode": [0, 1, 2],
+            "return": [-1 / 3, float("nan"), 2.0**-40],
+            "violations": 0.0,
+        },
+        columns=list(scores.EPISODE_COLUMNS),
+    )
+    cache = EpisodeCache(tmp_path)
+    cache.put("k1", rows)
+    again = EpisodeCache(tmp_path)  # read back from the file
+    pd.testing.assert_frame_equal(again.get("k1", Path("elsewhere/a"), 3), rows.assign(run_dir="elsewhere/a"))
+    assert again.get("k1", Path("runs/a"), 4) is None and again.get("k2", Path("runs/a"), 3) is None
+    assert not list(tmp_path.glob(".*.tmp"))  # written through a temporary file, renamed
+    (tmp_path / "episode_cache.csv").write_text('cache_key,env\n"unterminated')
+    with caplog.at_level("WARNING"):
+        bad = EpisodeCache(tmp_path)
+    assert "episode_cache.csv does not read" in caplog.text and bad.get("k1", Path("runs/a"), 3) is None
+    bad.put("k1", rows)  # starts it anew
+    assert EpisodeCache(tmp_path).get("k1", Path("runs/a"), 3) is not None
+    (tmp_path / "episode_cache.csv").unlink()
+    (tmp_path / "episode_cache.csv").mkdir()  # a write that fails: warned of once, the call goes on
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        blocked = EpisodeCache(tmp_path)
+        blocked.put("k1", rows)
+        blocked.put("k2", rows)
+    assert caplog.text.count("this evaluation goes on without caching its rollouts") == 1, caplog.text
+    assert blocked.get("k2", Path("runs/a"), 3) is not None  # kept in memory for this call
+
+
+def test_a_cache_key_changes_with_the_checkpoints_files(tmp_path):
+    step_dir = tmp_path / "run" / "checkpoints" / "2"
+    step_dir.mkdir(parents=True)
+    (step_dir / "state").write_bytes(b"1234")
+    key = cache_key(tmp_path / "run", 2, 8, 0)
+    assert cache_key(tmp_path / "run", 2, 8, 0) == key
+    assert len({key, cache_key(tmp_path / "run", 2, 16, 0), cache_key(tmp_path / "run", 2, 8, 1)}) == 3
+    (step_dir / "state").write_bytes(b"12345")
+    assert cache_key(tmp_path / "run", 2, 8, 0) != key
 
 
 @pytest.mark.slow

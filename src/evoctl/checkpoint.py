@@ -12,6 +12,7 @@ import gc
 import json
 import logging
 import math
+import os
 import re
 import sys
 import threading
@@ -303,3 +304,15 @@ def write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(_strict(data), indent=2, sort_keys=True, default=str, allow_nan=False))
     tmp.replace(path)
+
+
+def write_csv(path: Path, frame) -> None:
+    """Atomic CSV write of a DataFrame (temp file + rename; the temp file removed if the write fails): a kill
+    leaves the file as it was, never cut short inside a number."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        frame.to_csv(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -42,6 +42,7 @@ from evoctl.config import (
 )
 from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
+from evoctl.episode_cache import EpisodeCache, cache_key
 from evoctl.eval_args import LOG_FILE, OUTPUT_FILES, RANDOM_CACHE_FILE, EvalArgs, prepare
 from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, environment_info, load_saved_config, restore_train_state
@@ -162,8 +163,10 @@ class RestoredRun:
     run_dir: Path
     step: int
     cfg: TrainConfig
-    state: TrainState
+    state: TrainState | None  # None until `with_state` (a checkpoint whose rollouts are cached needs none)
     finished: bool
+    meta: dict = dataclasses.field(repr=False, default_factory=dict)
+    chosen: bool = False  # step was asked for (checkpoint=), not the latest
 
 
 def _fill_empty(template_leaf):
@@ -193,9 +196,10 @@ def _other_checkpoint_hint(run_dir: Path, step: int, chosen: bool) -> str:
     )
 
 
-def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
-    """Checkpoint `step` of `run_dir` (None: its latest complete one): config from its meta, state from its
-    template. Raises RunError saying what is wrong (no such checkpoint, unreadable, incompatible config)."""
+def restore_run(run_dir: Path, step: int | None = None, state: bool = True) -> RestoredRun:
+    """Checkpoint `step` of `run_dir` (None: its latest complete one): config from its meta, and (`state`)
+    the state from its template (`with_state`). Raises RunError saying what is wrong (no such checkpoint,
+    unreadable, incompatible config)."""
     try:
         checkpoint.check_checkpoint_dir(run_dir)
     except ValueError as err:
@@ -224,19 +228,27 @@ def restore_run(run_dir: Path, step: int | None = None) -> RestoredRun:
         raise RunError(f"checkpoint {step} was {err}") from None
     try:
         cfg = to_train_config(upgrade_saved_config(meta["config"]))
-        _, template = evaluation_trainer(cfg)
     except Exception as err:
         raise RunError(f"checkpoint {step} has an incompatible config ({brief_error(err)})") from err
+    run = RestoredRun(run_dir, step, cfg, None, step >= cfg.budget.sections, meta, chosen)
+    return with_state(run) if state else run
+
+
+def with_state(run: RestoredRun) -> RestoredRun:
+    """`run` with its checkpoint's state, restored into its config's template. Raises RunError."""
     try:
-        state, _ = restore_train_state(run_dir, step, template, meta)
+        _, template = evaluation_trainer(run.cfg)
+    except Exception as err:
+        raise RunError(f"checkpoint {run.step} has an incompatible config ({brief_error(err)})") from err
+    try:
+        state, _ = restore_train_state(run.run_dir, run.step, template, run.meta)
     except Exception as err:
         gc.collect()  # let the other failed reads of this checkpoint report (muted) now
         raise RunError(
-            f"checkpoint {step} is partial or corrupt, or does not match its config ({brief_error(err)})"
-            f"{_other_checkpoint_hint(run_dir, step, chosen)}"
+            f"checkpoint {run.step} is partial or corrupt, or does not match its config ({brief_error(err)})"
+            f"{_other_checkpoint_hint(run.run_dir, run.step, run.chosen)}"
         ) from err
-    state = jax.tree.map(_fill_empty, state)
-    return RestoredRun(run_dir, step, cfg, state, finished=step >= cfg.budget.sections)
+    return dataclasses.replace(run, state=jax.tree.map(_fill_empty, state))
 
 
 def evaluate_run(run: RestoredRun, episodes: int, seed: int) -> pd.DataFrame:
@@ -342,7 +354,7 @@ def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) 
                 cache, env_cfg.name, options, args.seed, args.episodes, references[name]
             )
             try:
-                cache.to_csv(path, index=False)
+                checkpoint.write_csv(path, cache)  # atomic: a kill never leaves a J_random cut short
             except OSError as err:  # the evaluation goes on: the cache only saves the next call's rollouts
                 log.warning("random reference: cannot cache it in %s (%s)", path, err.strerror or err)
             log.info(
@@ -417,12 +429,13 @@ def evaluate_runs(
     # before its rollouts; one that a later copy outdid is dropped at the end. Two copies of one run would
     # count as two seeds and narrow the CI with the same episodes.
     trained: dict[tuple, tuple[Path, int]] = {}
+    cache = EpisodeCache(args.out)
     task = progress.add_task("checkpoints", total=len(run_dirs), status="")
     for i, run_dir in enumerate(_evaluation_order(run_dirs), 1):
         progress.update(task, status=run_dir.name)
         t0 = time.perf_counter()
         try:
-            run = restore_run(run_dir, args.checkpoint)
+            run = restore_run(run_dir, args.checkpoint, state=False)
             identity = _training_identity(run.cfg)
             same = trained.get(identity)
             if same is not None and same[1] >= run.step:
@@ -430,10 +443,19 @@ def evaluate_runs(
                 log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
                 progress.update(task, advance=1)
                 continue
-            try:
-                frame = evaluate_run(run, args.episodes, args.seed)
-            except Exception as err:
-                raise RunError(f"evaluation of checkpoint {run.step} failed ({brief_error(err)})") from err
+            key = cache_key(run_dir, run.step, args.episodes, args.seed)
+            frame = cache.get(key, run_dir, args.episodes)
+            if frame is None:
+                run = with_state(run)
+                try:
+                    frame = evaluate_run(run, args.episodes, args.seed)
+                except Exception as err:
+                    why = brief_error(err)
+                    raise RunError(f"evaluation of checkpoint {run.step} failed ({why})") from err
+                cache.put(key, frame)
+                took = f"{time.perf_counter() - t0:.1f} s"
+            else:
+                took = f"cached in {cache.path}"
         except RunError as err:
             skipped.append(f"{run_dir}: {err}")
             log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
@@ -442,7 +464,7 @@ def evaluate_runs(
         frames.append(frame)
         evaluated.append((run_dir, run.cfg, run.step))
         trained[identity] = (run_dir, run.step)
-        key = (env_label(run.cfg.env), method_name(run.cfg), run.cfg.seed)
+        what = (env_label(run.cfg.env), method_name(run.cfg), run.cfg.seed)
         returns = frame["return"].to_numpy()
         finite = np.isfinite(returns)
         if not finite.all():
@@ -453,14 +475,14 @@ def evaluate_runs(
                 len(returns),
             )
         log.info(
-            "[%d/%d] %s/%s seed %d, checkpoint %d%s: return %s (%.1f s) %s",
+            "[%d/%d] %s/%s seed %d, checkpoint %d%s: return %s (%s) %s",
             i,
             len(run_dirs),
-            *key,
+            *what,
             run.step,
             "" if run.finished else f" of {run.cfg.budget.sections} (unfinished run)",
             _describe_returns(returns[finite]),
-            time.perf_counter() - t0,
+            took,
             run_dir,
         )
         progress.update(task, advance=1)
