@@ -322,7 +322,7 @@ def main() -> None:
         unrolled = variant.startswith("unroll=")  # the ppo.* variants leave the PGPE phase as it is
         result["ppo_variants"][variant] = {
             "pgpe_phase": pgpe_phase(variant_trainer, variant_state, args.repeats)
-            if unrolled and variant_trainer.trainable
+            if unrolled and variant_trainer.trainable and not args.no_pgpe
             else None,
             "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats)[0],
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),

@@ -14,6 +14,7 @@ training (docs/performance.md, "Reproducibility on the GPU").
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import subprocess
@@ -50,7 +51,7 @@ def one_process(env_name: str, batch: int, steps: int) -> dict:
     seconds = time.perf_counter() - t0
     return {
         "device": jax.devices()[0].device_kind,
-        "checksum": total.astype(np.float64).sum().hex(),
+        "checksum": hashlib.sha256(total.tobytes()).hexdigest()[:16],  # every bit of every env's return
         "mean_return": float(total.mean()),
         "sim_steps_per_s": batch * steps / seconds,
     }
@@ -85,6 +86,8 @@ def main() -> None:
     for i, child in enumerate(children):
         stdout, stderr = child.communicate()
         if child.returncode != 0:
+            for other in children:
+                other.kill()
             sys.exit(f"process {i} failed:\n{stderr[-2000:]}")
         results.append(json.loads(stdout.strip().splitlines()[-1]))
         print(f"process {i}: {results[-1]}", flush=True)

@@ -52,8 +52,9 @@ else
     step bench_baseline 100 env PYTHONPATH="$BASELINE_SRC:$PWD/.site" \
       "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_baseline"
   fi
-  # reads the cache step 1 wrote: its plain PPO phase is step 1's (its compile s: from the cache)
-  step bench_variants 100 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --no-pgpe --substep-unroll 2 \
+  # reads the cache step 1 wrote: its plain phases are step 1's (their compile s: from the cache), the same-process
+  # baseline of the variants
+  step bench_variants 130 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --substep-unroll 2 \
     --ppo-variant start_pool=false --out "$W/bench_${ENV}_variants" --cache-dir "$EVOCTL_COMPILATION_CACHE"
   command -v nvidia-smi > /dev/null && step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
     "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"

@@ -7,11 +7,14 @@
 #   PYTHON=.venv/bin/python ENVS=reacher1d METHODS="mlp pd" SEEDS=0 TRAIN_ARGS=budget=smoke EPISODES=16 \
 #     JAX_PLATFORMS=cpu bash scripts/gpu_results.sh                # a dry run on a CPU
 #
-# The eval's time is reserved as it grows: EVAL_S (its start and each env's random reference) plus EVAL_RUN_S per
-# run started (measured on an H100 at 128 episodes: about 20 s + 15 s per env, then 14-22 s per run). A run that
-# would start with less than RUN_S seconds left before that reserve is not started; when a new start makes the
-# reserve overtake the runs still going, they are stopped (SIGTERM) then. A run stopped keeps its latest
-# checkpoint, which eval scores as unfinished (n_unfinished in summary.csv, † in table.md). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz
+# The eval's time is reserved as it grows: EVAL_S (its start and each env's random reference: by default 20 s +
+# 15 s per env of ENVS) plus EVAL_RUN_S per run started (measured on an H100 at 128 episodes: 14-22 s a run). A
+# run that would start with less than RUN_S seconds left before that reserve is not started; when a new start
+# makes the reserve overtake the runs still going, they are stopped then (SIGTERM; again after 5 s, which a run
+# in the middle of a compile obeys at once; SIGKILL after 15 s). A run stopped keeps its latest checkpoint, which
+# eval scores as unfinished (n_unfinished in summary.csv, † in table.md). With WORK kept between calls on a warm
+# machine (SEEDS=1, then SEEDS=2, the same WORK), the eval scores every run in WORK, and those it has rolled out
+# before come from its episode cache (docs/evaluation.md). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz
 # (every log and run directory less its checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
@@ -21,11 +24,14 @@ set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_results}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 ENVS=${ENVS:-ant safety_reacher}; METHODS=${METHODS:-mlp pd torque}; SEEDS=${SEEDS:-0 1 2}
-RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-50}; EVAL_RUN_S=${EVAL_RUN_S:-25}; EPISODES=${EPISODES:-128}
-TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
+read -ra env_list <<< "$ENVS"
+RUN_S=${RUN_S:-60}; EVAL_S=${EVAL_S:-$((20 + 15 * ${#env_list[@]}))}; EVAL_RUN_S=${EVAL_RUN_S:-25}
+EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
 [[ $JOBS =~ ^[1-9][0-9]*$ ]] || { echo "JOBS must be a positive integer, got '$JOBS'"; exit 2; }
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W/runs"
+rm -f "$W"/*.pid  # a kept WORK's: those processes are gone
+earlier=$(find "$W/runs" -mindepth 1 -maxdepth 1 -type d | wc -l)  # a kept WORK's runs: eval reads them cached
 source "$(dirname "$0")/gpu_common.sh"
 # Each training's share of the GPU's memory (the eval after them runs alone, uncapped); a fraction already set
 # under either of JAX's names is kept (setting both is an error).
@@ -35,22 +41,32 @@ if [ -z "${XLA_PYTHON_CLIENT_MEM_FRACTION:-}${XLA_CLIENT_MEM_FRACTION:-}" ]; the
 fi
 train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name>.log, a line when it ends
   local name=$1 seconds=$2; shift 2
-  env XLA_PYTHON_CLIENT_PREALLOCATE=false "${memory[@]}" timeout "$seconds" "$PY" -m evoctl train "$@" \
+  env XLA_PYTHON_CLIENT_PREALLOCATE=false "${memory[@]}" timeout -k 10 "$seconds" "$PY" -m evoctl train "$@" \
     hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1 &
   echo $! > "$W/$name.pid"  # timeout's pid: a SIGTERM to it reaches the training
   wait $!
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
   rm -f "$W/$name.pid"
 }
-started=0
-reserve() { echo $((EVAL_S + EVAL_RUN_S * started)); }  # the eval's time for the runs started so far
+started=0; stopping=0; stage=0
+reserve() { echo $((EVAL_S + EVAL_RUN_S * started + 3 * earlier)); }  # the eval's time for the runs so far
+signal_runs() {  # signal_runs <signal>: every training still going (its timeout's pid file): TERM to timeout,
+  # which passes it on; KILL to its process group (timeout leads one: the training is in it), as timeout dies
+  local pid
+  compgen -G "$W/*.pid" > /dev/null || return 0
+  for pid in $(cat "$W"/*.pid); do
+    if [ "$1" = KILL ]; then kill -KILL -- "-$pid"; else kill "-$1" "$pid"; fi
+  done 2>/dev/null
+}
 wait_for() {  # wait_for <n>: until at most n trainings run, stopping them all once the eval's reserve is due
   while [ "$(jobs -rp | wc -l)" -gt "$1" ]; do
-    if [ "$(left)" -le "$(reserve)" ] && compgen -G "$W/*.pid" > /dev/null; then
+    if [ "$stage" -eq 0 ] && [ "$(left)" -le "$(reserve)" ] && compgen -G "$W/*.pid" > /dev/null; then
       echo "stopping the runs still going at $(($(date +%s) - t0)) s: the eval of $started runs needs $(reserve) s"
-      # shellcheck disable=SC2046  # one pid per file
-      kill -TERM $(cat "$W"/*.pid) 2>/dev/null
-      rm -f "$W"/*.pid
+      stopping=$(date +%s); stage=1; signal_runs TERM
+    elif [ "$stage" -eq 1 ] && [ $(($(date +%s) - stopping)) -ge 5 ]; then
+      stage=2; signal_runs TERM  # a second one: a run inside a compile quits at once
+    elif [ "$stage" -eq 2 ] && [ $(($(date +%s) - stopping)) -ge 15 ]; then
+      stage=3; signal_runs KILL
     fi
     sleep 1
   done
@@ -70,7 +86,8 @@ for seed in $SEEDS; do
 done
 wait_for 0
 eval_s=$(left); [ "$eval_s" -ge 1 ] || eval_s=1  # timeout 0 would mean none
-timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" > "$W/eval.log" 2>&1
+timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" overwrite=true \
+  > "$W/eval.log" 2>&1
 echo "eval: rc $? at $(($(date +%s) - t0)) s"
 cat "$W/gpu.txt" "$W/eval/table.md" 2>/dev/null
 grep -h '"wall_s"' "$W"/runs/*/summary.json 2>/dev/null

@@ -412,13 +412,19 @@ def test_the_episode_cache_round_trips_and_a_bad_one_costs_only_itself(tmp_path,
     assert blocked.get("k2", Path("runs/a"), 3) is not None  # kept in memory for this call
 
 
-def test_a_cache_key_changes_with_the_checkpoints_files(tmp_path):
+def test_a_cache_key_changes_with_the_checkpoints_files_and_the_xla_flags(tmp_path, monkeypatch):
     step_dir = tmp_path / "run" / "checkpoints" / "2"
     step_dir.mkdir(parents=True)
     (step_dir / "state").write_bytes(b"1234")
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
     key = cache_key(tmp_path / "run", 2, 8, 0)
     assert cache_key(tmp_path / "run", 2, 8, 0) == key
     assert len({key, cache_key(tmp_path / "run", 2, 16, 0), cache_key(tmp_path / "run", 2, 8, 1)}) == 3
+    monkeypatch.setenv("EVOCTL_COMPILATION_CACHE", str(tmp_path / "elsewhere"))  # changes no number
+    assert cache_key(tmp_path / "run", 2, 8, 0) == key
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")  # may change a GPU's
+    assert cache_key(tmp_path / "run", 2, 8, 0) != key
+    monkeypatch.delenv("XLA_FLAGS")
     (step_dir / "state").write_bytes(b"12345")
     assert cache_key(tmp_path / "run", 2, 8, 0) != key
 

@@ -64,7 +64,7 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     _check_bench(bench, (out / "bench_reacher1d.md").read_text())
     # the A/B step: the PPO phase with the scan unrolled and without the start pool, beside the plain one
     table = (out / "bench_reacher1d_variants.md").read_text()
-    assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"] is None  # --no-raw --no-pgpe
+    assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"]["sim_steps_per_s"] > 0  # --no-raw
     for variant in ("unroll=2", "start_pool=false"):
         assert variants["ppo_variants"][variant]["ppo_phase"]["sim_steps_per_s"] > 0, variant
         assert f"| PPO phase, {variant} | 32 |" in table, table

@@ -4,28 +4,28 @@ the checkpoints it has not (docs/evaluation.md, "Outputs").
 
 An entry is reused only where everything its numbers depend on is the same: the run directory, the
 checkpoint step and its files (path, size and modification time of each: a run trained again in the same
-directory has other files), episodes and seed, evoctl's own source (a hash of its modules, so an edited
-checkout is not taken for the version that wrote the entry), the versions of JAX, MuJoCo and Brax, and the
-device kind (a GPU's numbers differ from a CPU's in the last bits). The file is rewritten whole, through a
-temporary file and a rename, after each checkpoint evaluated: a kill leaves the last complete version. Like
-random_reference.csv it is no output: it never blocks a call, and one that does not read is started anew
-with a warning."""
+directory has other files), episodes and seed, evoctl's own files (a hash of its modules and models, so an
+edited checkout is not taken for the version that wrote the entry), the versions of the packages a run
+records (JAX, MuJoCo, Brax...), the devices and their kind (a GPU's numbers differ from a CPU's in the last
+bits), and the XLA_* and JAX_* settings (XLA_FLAGS may make a GPU's rollouts deterministic). The file is
+rewritten whole, through a temporary file and a rename, after each checkpoint evaluated: a kill leaves the
+last complete version. Like random_reference.csv it is no output: it never blocks a call, and one that does
+not read is started anew with a warning."""
 
 from __future__ import annotations
 
 import functools
 import hashlib
-import importlib.metadata
 import json
 import logging
 import math
 from pathlib import Path
 
-import jax
 import numpy as np
 import pandas as pd
 
 from evoctl import checkpoint, scores
+from evoctl.train import environment_info
 
 log = logging.getLogger("evoctl.eval")
 
@@ -33,30 +33,26 @@ CACHE_FILE = "episode_cache.csv"
 KEY_COLUMN = "cache_key"
 COLUMNS = (KEY_COLUMN, *scores.EPISODE_COLUMNS)
 FLOAT_COLUMNS = ("return", "violations")
-# the packages whose versions change an evaluation's numbers
-NUMERIC_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax")
+# environment settings of a run's record (train.environment_info) that change no number of a rollout
+NUMBER_NEUTRAL_SETTINGS = ("EVOCTL_COMPILATION_CACHE",)
 
 
 @functools.cache
 def code_fingerprint() -> str:
-    """A hash of evoctl's modules (their paths and contents), computed once a process."""
+    """A hash of evoctl's package files (paths and contents: its modules, and the MJCF models of its own
+    envs), computed once a process."""
     root = Path(__file__).parent
     digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(str(path.relative_to(root)).encode())
-        digest.update(path.read_bytes())
+    for path in sorted(root.rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
     return digest.hexdigest()
 
 
-def _version(name: str) -> str | None:
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
 def cache_key(run_dir: Path, step: int, episodes: int, seed: int) -> str:
-    """The entry's key: a hash of what the rollouts of checkpoint `step` of `run_dir` depend on."""
+    """The entry's key: a hash of what the rollouts of checkpoint `step` of `run_dir` depend on. Raises
+    OSError where the checkpoint's files cannot be listed (the caller goes on without the cache)."""
     step_dir = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
     files = []
     for path in step_dir.rglob("*"):
@@ -64,6 +60,8 @@ def cache_key(run_dir: Path, step: int, episodes: int, seed: int) -> str:
             stat = path.stat()
             files.append((str(path.relative_to(step_dir)), stat.st_size, stat.st_mtime_ns))
     files.sort()
+    environment = environment_info()
+    settings = {k: v for k, v in environment["environment"].items() if k not in NUMBER_NEUTRAL_SETTINGS}
     fields = {
         "run_dir": str(run_dir.resolve()),
         "step": step,
@@ -71,8 +69,10 @@ def cache_key(run_dir: Path, step: int, episodes: int, seed: int) -> str:
         "episodes": episodes,
         "seed": seed,
         "code": code_fingerprint(),
-        "packages": {name: _version(name) for name in NUMERIC_PACKAGES},
-        "device_kind": jax.devices()[0].device_kind,
+        "packages": environment["packages"],
+        "devices": environment["devices"],
+        "device_kind": environment["device_kind"],
+        "settings": settings,  # XLA_FLAGS (--xla_gpu_deterministic_ops), JAX_ENABLE_X64...
     }
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
 

@@ -443,8 +443,12 @@ def evaluate_runs(
                 log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
                 progress.update(task, advance=1)
                 continue
-            key = cache_key(run_dir, run.step, args.episodes, args.seed)
-            frame = cache.get(key, run_dir, args.episodes)
+            try:
+                key = cache_key(run_dir, run.step, args.episodes, args.seed)
+            except OSError as err:  # a checkpoint moved or made unreadable meanwhile: its restore says so
+                log.warning("%s: its rollouts are not cached (%s)", run_dir, err.strerror or err)
+                key = None
+            frame = None if key is None else cache.get(key, run_dir, args.episodes)
             if frame is None:
                 run = with_state(run)
                 try:
@@ -452,7 +456,8 @@ def evaluate_runs(
                 except Exception as err:
                     why = brief_error(err)
                     raise RunError(f"evaluation of checkpoint {run.step} failed ({why})") from err
-                cache.put(key, frame)
+                if key is not None:
+                    cache.put(key, frame)
                 took = f"{time.perf_counter() - t0:.1f} s"
             else:
                 took = f"cached in {cache.path}"
