@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from brax.io import mjcf
 
-from evoctl.catalog import BRAX_TASK_NAMES, ENV_OPTIONS
+from evoctl.catalog import BRAX_TASK_NAMES, ENV_OPTIONS, OBSERVATION_SIZES
 from evoctl.envs import EPISODE_SIM_STEPS, REGISTRY, SIM_DT, env_names, make_env
 from evoctl.envs.brax_tasks import BRAX_TASKS
 from evoctl.envs.reacher1d import ASSETS
@@ -24,7 +24,7 @@ def test_registry_has_the_14_envs():
         "reacher1d", "safety_reacher", "safety_halfcheetah",
     }  # fmt: skip
     # what env= and its options are checked against before JAX loads: the names the registry builds
-    assert set(REGISTRY) == set(ENV_OPTIONS)
+    assert set(REGISTRY) == set(ENV_OPTIONS) == set(OBSERVATION_SIZES)
     assert set(BRAX_TASKS) == set(BRAX_TASK_NAMES)
 
 
@@ -70,6 +70,7 @@ def test_env_runs_in_jit_vmap_scan(name):
     env, (_, (obs, reward, done, time, *_)) = short_rollout(name)
     assert env.sim_dt == pytest.approx(SIM_DT)
     assert obs.shape == (NUM_STEPS, NUM_ENVS, env.observation_size)
+    assert env.observation_size == OBSERVATION_SIZES[name]  # the size `evoctl envs` lists
     assert np.isfinite(np.asarray(obs)).all() and np.isfinite(np.asarray(reward)).all()
     expected_time = SIM_DT * np.arange(1, NUM_STEPS + 1)[:, None]
     np.testing.assert_allclose(np.asarray(time), np.broadcast_to(expected_time, time.shape), rtol=1e-5)

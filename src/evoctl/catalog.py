@@ -142,6 +142,27 @@ def env_names() -> list[str]:
     return sorted(ENV_OPTIONS)
 
 
+# Each env's observation size at its default options, for `evoctl envs`: the env's own `observation_size`
+# traces its reset (1-2 s each on a CPU, most of the table's time). tests/test_envs.py checks each entry
+# against the observations of a rollout.
+OBSERVATION_SIZES = {
+    "ant": 27,
+    "halfcheetah": 17,
+    "hopper": 11,
+    "humanoid": 244,
+    "humanoidstandup": 244,
+    "inverted_double_pendulum": 8,
+    "inverted_pendulum": 4,
+    "pusher": 23,
+    "reacher": 11,
+    "reacher1d": 7,
+    "safety_halfcheetah": 18,
+    "safety_reacher": 8,
+    "swimmer": 8,
+    "walker2d": 17,
+}
+
+
 def make_options(name: str, **overrides) -> EnvOptions:
     """Validated options of env `name`; raises ValueError naming the unknown key or bad value."""
     if name not in ENV_OPTIONS:

@@ -687,6 +687,7 @@ def _envs(argv: list[str]) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from evoctl.catalog import OBSERVATION_SIZES
     from evoctl.envs import REGISTRY, SUBSTEPS, env_names, make_env
 
     table = Table(title=f"evoctl environments ({len(REGISTRY)})")
@@ -697,7 +698,7 @@ def _envs(argv: list[str]) -> None:
         _, kd = env.pd_gains()
         table.add_row(
             name,
-            str(env.observation_size),
+            str(OBSERVATION_SIZES[name]),  # env.observation_size would trace the env's reset
             str(env.action_size),
             f"{env.sim_dt:g}",
             str(SUBSTEPS),
