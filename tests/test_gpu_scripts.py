@@ -15,8 +15,9 @@ from evoctl_cli import SCRIPTS, run_gpu_script, run_python
 def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
     out = tmp_path / "out"
     # Trainings far longer than the budget (a section every 512 high-level steps, 200 of them): run 1 starts
-    # with 200 - 80 - 20 = 100 s, run 2 with 80 s; once both run the eval needs 80 + 2 x 20 s, so run 1 is
-    # stopped at about 80 s rather than at its own 100 s timeout, and the eval gets about 120 s.
+    # with 250 - 90 - 20 = 140 s, run 2 with 120 s; once both run the eval needs 90 + 2 x 20 s, so run 1 is
+    # stopped at about 120 s rather than at its own 140 s timeout, and the eval gets about 130 s. (On a
+    # loaded 2-core machine a run's first checkpoint came later than 80 s after its start.)
     proc = run_gpu_script(
         "gpu_results.sh",
         tmp_path,
@@ -28,13 +29,13 @@ def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
         TRAIN_ARGS="budget=smoke budget.hl_steps=102400 budget.sections=200",
         EPISODES="4",
         RUN_S="5",
-        EVAL_S="80",
+        EVAL_S="90",
         EVAL_RUN_S="20",
-        BUDGET_S="200",
+        BUDGET_S="250",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "stopping the runs still going at" in proc.stdout, proc.stdout
-    assert "the eval of 2 runs needs 120 s" in proc.stdout, proc.stdout
+    assert "the eval of 2 runs needs 130 s" in proc.stdout, proc.stdout
     assert "reacher1d-torque-seed0: rc 143" in proc.stdout, proc.stdout  # stopped, not its timeout's 124
     assert "reacher1d-pd-seed0: rc 1" in proc.stdout, proc.stdout  # its own timeout (124) or the stop (143)
     assert "eval: rc 0" in proc.stdout, proc.stdout
