@@ -14,7 +14,7 @@ from evoctl_cli import SCRIPTS, run_gpu_script, run_python
 
 def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
     out = tmp_path / "out"
-    # Trainings far longer than the budget (a section every 512 high-level steps, 200 of them): run 1 starts
+    # Trainings far longer than the budget (a section every 512 high-level steps, 2000 of them): run 1 starts
     # with 250 - 90 - 20 = 140 s, run 2 with 120 s; once both run the eval needs 90 + 2 x 20 s, so run 1 is
     # stopped at about 120 s rather than at its own 140 s timeout, and the eval gets about 130 s. (On a
     # loaded 2-core machine a run's first checkpoint came later than 80 s after its start.)
@@ -26,7 +26,7 @@ def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
         METHODS="torque pd",
         JOBS="2",
         SEEDS="0",
-        TRAIN_ARGS="budget=smoke budget.hl_steps=102400 budget.sections=200",
+        TRAIN_ARGS="budget=smoke budget.hl_steps=1024000 budget.sections=2000",
         EPISODES="4",
         RUN_S="5",
         EVAL_S="90",
