@@ -14,8 +14,9 @@
 # in the middle of a compile obeys at once; SIGKILL after 15 s). A run stopped keeps its latest checkpoint, which
 # eval scores as unfinished (n_unfinished in summary.csv, † in table.md). With WORK kept between calls on a warm
 # machine (SEEDS=1, then SEEDS=2, the same WORK), the eval scores every run in WORK, and those it has rolled out
-# before come from its episode cache (docs/evaluation.md). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz
-# (every log and run directory less its checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
+# before come from its episode cache (docs/evaluation.md). $OUT gets table.md, summary.csv, aggregate.csv,
+# differences.csv, episodes.csv, scores.png, curves.png and results.tgz (every log and run directory less its
+# checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
 # 0.9 / JOBS of its memory: one run's compilation (host CPUs) and host work then overlap another's GPU work,
@@ -49,7 +50,9 @@ train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name
   rm -f "$W/$name.pid"
 }
 started=0; stopping=0; stage=0
-reserve() { echo $((EVAL_S + EVAL_RUN_S * started + 3 * earlier)); }  # the eval's time for the runs so far
+reserve() {  # reserve [n]: the eval's time for the runs started so far (+ n more)
+  echo $((EVAL_S + EVAL_RUN_S * (started + ${1:-0}) + 3 * earlier))
+}
 signal_runs() {  # signal_runs <signal>: every training still going (its timeout's pid file): TERM to timeout,
   # which passes it on; KILL to its process group (timeout leads one: the training is in it), as timeout dies
   local pid
@@ -76,7 +79,7 @@ for seed in $SEEDS; do
     for method in $METHODS; do
       wait_for $((JOBS - 1))
       name=$env-$method-seed$seed
-      avail=$(($(left) - EVAL_S - EVAL_RUN_S * (started + 1)))
+      avail=$(($(left) - $(reserve 1)))
       if [ "$avail" -lt "$RUN_S" ]; then echo "$name: not started, $(left) s left"; continue; fi
       started=$((started + 1))
       # shellcheck disable=SC2086  # TRAIN_ARGS: Hydra overrides, one word each
