@@ -14,9 +14,11 @@
 # in the middle of a compile obeys at once; SIGKILL after 15 s). A run stopped keeps its latest checkpoint, which
 # eval scores as unfinished (n_unfinished in summary.csv, † in table.md). With WORK kept between calls on a warm
 # machine (SEEDS=1, then SEEDS=2, the same WORK), the eval scores every run in WORK, and those it has rolled out
-# before come from its episode cache (docs/evaluation.md). $OUT gets table.md, summary.csv, aggregate.csv,
-# differences.csv, episodes.csv, scores.png, curves.png and results.tgz (every log and run directory less its
-# checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
+# before come from its episode cache (docs/evaluation.md); a run that a call cut off left unfinished in WORK goes
+# on from its latest checkpoint when its seed is asked for again (resume=auto), and a complete one is not
+# trained again. $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png,
+# curves.png and results.tgz (every log and run directory less its checkpoints, curves.csv in its eval/): the
+# device machine returns at most 8 files.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
 # 0.9 / JOBS of its memory: one run's compilation (host CPUs) and host work then overlap another's GPU work,
@@ -43,7 +45,7 @@ fi
 train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name>.log, a line when it ends
   local name=$1 seconds=$2; shift 2
   env XLA_PYTHON_CLIENT_PREALLOCATE=false "${memory[@]}" timeout -k 10 "$seconds" "$PY" -m evoctl train "$@" \
-    hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1 &
+    resume=auto hydra.run.dir="$W/runs/$name" > "$W/$name.log" 2>&1 &
   echo $! > "$W/$name.pid"  # timeout's pid: a SIGTERM to it reaches the training
   wait $!
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
