@@ -421,6 +421,8 @@ def test_a_cache_key_changes_with_the_checkpoints_files_and_the_xla_flags(tmp_pa
     assert cache_key(tmp_path / "run", 2, 8, 0) == key
     assert len({key, cache_key(tmp_path / "run", 2, 16, 0), cache_key(tmp_path / "run", 2, 8, 1)}) == 3
     monkeypatch.setenv("EVOCTL_COMPILATION_CACHE", str(tmp_path / "elsewhere"))  # changes no number
+    monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # nor does a memory setting
+    monkeypatch.delenv("JAX_PLATFORMS", raising=False)  # nor naming the platform: the key has the devices
     assert cache_key(tmp_path / "run", 2, 8, 0) == key
     monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")  # may change a GPU's
     assert cache_key(tmp_path / "run", 2, 8, 0) != key

@@ -7,10 +7,10 @@ checkpoint step and its files (path, size and modification time of each: a run t
 directory has other files), episodes and seed, evoctl's own files (a hash of its modules and models, so an
 edited checkout is not taken for the version that wrote the entry), the versions of the packages a run
 records (JAX, MuJoCo, Brax...), the devices and their kind (a GPU's numbers differ from a CPU's in the last
-bits), and the XLA_* and JAX_* settings (XLA_FLAGS may make a GPU's rollouts deterministic). The file is
-rewritten whole, through a temporary file and a rename, after each checkpoint evaluated: a kill leaves the
-last complete version. Like random_reference.csv it is no output: it never blocks a call, and one that does
-not read is started anew with a warning."""
+bits), and the XLA_* and JAX_* settings that can change numbers (XLA_FLAGS may make a GPU's rollouts
+deterministic; not the memory or cache ones). The file is rewritten whole, through a temporary file and a
+rename, after each checkpoint evaluated: a kill leaves the last complete version. Like random_reference.csv
+it is no output: it never blocks a call, and one that does not read is started anew with a warning."""
 
 from __future__ import annotations
 
@@ -33,8 +33,20 @@ CACHE_FILE = "episode_cache.csv"
 KEY_COLUMN = "cache_key"
 COLUMNS = (KEY_COLUMN, *scores.EPISODE_COLUMNS)
 FLOAT_COLUMNS = ("return", "violations")
-# environment settings of a run's record (train.environment_info) that change no number of a rollout
-NUMBER_NEUTRAL_SETTINGS = ("EVOCTL_COMPILATION_CACHE",)
+# environment settings of a run's record (train.environment_info) that change no number of a rollout: where
+# programs are cached, how device memory is allocated, a lock's wait, and the devices chosen (the key has the
+# devices themselves): `JAX_PLATFORMS=cpu evoctl eval` on a CPU reads what a plain call cached
+NUMBER_NEUTRAL_SETTINGS = (
+    "EVOCTL_COMPILATION_CACHE",
+    "EVOCTL_LOCK_WAIT_S",
+    "JAX_COMPILATION_CACHE_DIR",
+    "JAX_PLATFORMS",
+    "CUDA_VISIBLE_DEVICES",
+    "XLA_PYTHON_CLIENT_PREALLOCATE",
+    "XLA_PYTHON_CLIENT_MEM_FRACTION",
+    "XLA_CLIENT_MEM_FRACTION",
+    "XLA_PYTHON_CLIENT_ALLOCATOR",
+)
 
 
 @functools.cache
