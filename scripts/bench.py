@@ -41,10 +41,11 @@ def _best_time(compiled, *args, repeats: int) -> float:
     return min([_timed(compiled, *args)[1] for _ in range(repeats + 1)][1:])
 
 
-def raw_physics(env, batch: int, steps: int, repeats: int) -> dict:
-    """Simulator steps/s of env.step alone: a jitted scan of `steps` random-action steps over `batch` envs."""
+def random_action_rollout(env, batch: int, steps: int):
+    """key -> the final State of `batch` envs reset from `key` and stepped `steps` times by env.step alone,
+    each action uniform in [-1, 1] (not jitted: callers jit what they read of it). The raw physics rate's
+    program, and scripts/determinism.py's."""
 
-    @jax.jit
     def rollout(key):
         state = jax.vmap(env.reset)(jax.random.split(key, batch))
 
@@ -53,8 +54,15 @@ def raw_physics(env, batch: int, steps: int, repeats: int) -> dict:
             return jax.vmap(env.step)(state, action), None
 
         state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state.reward
+        return state
 
+    return rollout
+
+
+def raw_physics(env, batch: int, steps: int, repeats: int) -> dict:
+    """Simulator steps/s of env.step alone: a jitted scan of `steps` random-action steps over `batch` envs."""
+    final_state = random_action_rollout(env, batch, steps)
+    rollout = jax.jit(lambda key: final_state(key).reward)
     t0 = time.perf_counter()
     compiled = rollout.lower(jax.random.PRNGKey(0)).compile()
     compile_s = time.perf_counter() - t0
@@ -307,22 +315,20 @@ def main() -> None:
                 result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
             )
     result["ppo_variants"] = {}
-    variants = []
+    variants = []  # (name, trainer, whether its PGPE phase differs from the plain one's)
     for variant in args.ppo_variant:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
-        variants.append(
-            (variant, Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **overrides))))
-        )
-    for unroll in args.substep_unroll:  # the same config, its bi-level step built with the unroll
+        ppo_cfg = dataclasses.replace(cfg.ppo, **overrides)
+        variants.append((variant, Trainer(dataclasses.replace(cfg, ppo=ppo_cfg)), False))
+    for unroll in args.substep_unroll:  # the same config, the bi-level step of both phases unrolled
         unrolled = Trainer(cfg)
         unrolled.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=unroll)  # the cached one
-        variants.append((f"unroll={unroll}", unrolled))
-    for variant, variant_trainer in variants:
+        variants.append((f"unroll={unroll}", unrolled, True))
+    for variant, variant_trainer, changes_pgpe in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
-        unrolled = variant.startswith("unroll=")  # the ppo.* variants leave the PGPE phase as it is
         result["ppo_variants"][variant] = {
             "pgpe_phase": pgpe_phase(variant_trainer, variant_state, args.repeats)
-            if unrolled and variant_trainer.trainable and not args.no_pgpe
+            if changes_pgpe and variant_trainer.trainable and not args.no_pgpe
             else None,
             "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats)[0],
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),

@@ -1,6 +1,7 @@
-"""Does an env's physics give the same numbers in two processes? One jitted scan of random-action steps from
-a fixed key, in several fresh processes at once; prints each process's returns' checksum and its rate
-(indicative only: the processes share the device).
+"""Does an env's physics give the same numbers in two processes? The raw physics rate's program (bench.py's
+`random_action_rollout`: a jitted scan of random-action steps) from a fixed key, in several fresh processes
+at once; prints each process's checksum of the final observations and rewards (a difference at any step
+carries into them) and its rate (indicative only: the processes share the device).
 
     python scripts/determinism.py --env ant                          # 2 processes, XLA_FLAGS as they are
     python scripts/determinism.py --env ant --xla-flags=--xla_gpu_deterministic_ops=true
@@ -24,35 +25,27 @@ import time
 
 def one_process(env_name: str, batch: int, steps: int) -> dict:
     import jax
-    import jax.numpy as jnp
     import numpy as np
+    from bench import random_action_rollout  # scripts/ is on sys.path: this script's folder
 
     from evoctl.envs.registry import make_env
 
-    env = make_env(env_name)
+    final_state = random_action_rollout(make_env(env_name), batch, steps)
 
     @jax.jit
     def rollout(key):
-        state = jax.vmap(env.reset)(jax.random.split(key, batch))
-
-        def body(carry, key_step):
-            state, total = carry
-            action = jax.random.uniform(key_step, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            state = jax.vmap(env.step)(state, action)
-            return (state, total + state.reward), None
-
-        (state, total), _ = jax.lax.scan(body, (state, jnp.zeros(batch)), jax.random.split(key, steps))
-        return total
+        state = final_state(key)
+        return state.obs, state.reward
 
     compiled = rollout.lower(jax.random.PRNGKey(0)).compile()
-    compiled(jax.random.PRNGKey(0)).block_until_ready()
+    jax.block_until_ready(compiled(jax.random.PRNGKey(0)))
     t0 = time.perf_counter()
-    total = np.asarray(compiled(jax.random.PRNGKey(0)))
+    obs, reward = (np.asarray(x) for x in compiled(jax.random.PRNGKey(0)))
     seconds = time.perf_counter() - t0
     return {
         "device": jax.devices()[0].device_kind,
-        "checksum": hashlib.sha256(total.tobytes()).hexdigest()[:16],  # every bit of every env's return
-        "mean_return": float(total.mean()),
+        "checksum": hashlib.sha256(obs.tobytes() + reward.tobytes()).hexdigest()[:16],  # every bit
+        "mean_last_reward": float(reward.mean()),
         "sim_steps_per_s": batch * steps / seconds,
     }
 

@@ -7,6 +7,7 @@ scripts/determinism.py, which asks the card whether an env's physics agrees bit 
 on the CPU it must.
 """
 
+import re
 import tarfile
 
 from evoctl_cli import SCRIPTS, run_gpu_script, run_python
@@ -37,7 +38,7 @@ def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
     assert "stopping the runs still going at" in proc.stdout, proc.stdout
     assert "the eval of 2 runs needs 130 s" in proc.stdout, proc.stdout
     assert "reacher1d-torque-seed0: rc 143" in proc.stdout, proc.stdout  # stopped, not its timeout's 124
-    assert "reacher1d-pd-seed0: rc 1" in proc.stdout, proc.stdout  # its own timeout (124) or the stop (143)
+    assert re.search(r"reacher1d-pd-seed0: rc (124|143) ", proc.stdout), proc.stdout  # timeout or stop
     assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert returned == [

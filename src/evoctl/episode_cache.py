@@ -111,16 +111,29 @@ class EpisodeCache:
             return
         self.frame = frame[list(COLUMNS)]
 
-    def get(self, key: str, run_dir: Path, episodes: int) -> pd.DataFrame | None:
+    def key(self, run_dir: Path, step: int, episodes: int, seed: int) -> str | None:
+        """`cache_key`, or None (warned of) where the checkpoint's files cannot be listed: a checkpoint moved
+        or made unreadable meanwhile, whose restore then says what is wrong; get and put pass over None."""
+        try:
+            return cache_key(run_dir, step, episodes, seed)
+        except OSError as err:
+            log.warning("%s: its rollouts are not cached (%s)", run_dir, err.strerror or err)
+            return None
+
+    def get(self, key: str | None, run_dir: Path, episodes: int) -> pd.DataFrame | None:
         """The checkpoint's rows (their run_dir as given now), or None if they are not all here."""
+        if key is None:
+            return None
         rows = self.frame[self.frame[KEY_COLUMN] == key].sort_values("episode")
         if len(rows) != episodes or rows["episode"].tolist() != list(range(episodes)):
             return None
         return rows.drop(columns=KEY_COLUMN).assign(run_dir=str(run_dir)).reset_index(drop=True)
 
-    def put(self, key: str, rows: pd.DataFrame) -> None:
+    def put(self, key: str | None, rows: pd.DataFrame) -> None:
         """Adds the rows of one checkpoint and rewrites the file (atomically); a write that fails is warned
         of once, and the evaluation goes on without the cache."""
+        if key is None:
+            return
         kept = self.frame[self.frame[KEY_COLUMN] != key]
         added = rows.assign(**{KEY_COLUMN: key})[list(COLUMNS)]
         self.frame = pd.concat([kept, added], ignore_index=True) if len(kept) else added

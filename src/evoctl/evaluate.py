@@ -42,7 +42,7 @@ from evoctl.config import (
 )
 from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
-from evoctl.episode_cache import EpisodeCache, cache_key
+from evoctl.episode_cache import EpisodeCache
 from evoctl.eval_args import LOG_FILE, OUTPUT_FILES, RANDOM_CACHE_FILE, EvalArgs, prepare
 from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, environment_info, load_saved_config, restore_train_state
@@ -443,12 +443,8 @@ def evaluate_runs(
                 log.warning("[%d/%d] skipped %s", i, len(run_dirs), skipped[-1])
                 progress.update(task, advance=1)
                 continue
-            try:
-                key = cache_key(run_dir, run.step, args.episodes, args.seed)
-            except OSError as err:  # a checkpoint moved or made unreadable meanwhile: its restore says so
-                log.warning("%s: its rollouts are not cached (%s)", run_dir, err.strerror or err)
-                key = None
-            frame = None if key is None else cache.get(key, run_dir, args.episodes)
+            key = cache.key(run_dir, run.step, args.episodes, args.seed)
+            frame = cache.get(key, run_dir, args.episodes)
             if frame is None:
                 run = with_state(run)
                 try:
@@ -456,8 +452,7 @@ def evaluate_runs(
                 except Exception as err:
                     why = brief_error(err)
                     raise RunError(f"evaluation of checkpoint {run.step} failed ({why})") from err
-                if key is not None:
-                    cache.put(key, frame)
+                cache.put(key, frame)
                 took = f"{time.perf_counter() - t0:.1f} s"
             else:
                 took = f"cached in {cache.path}"
