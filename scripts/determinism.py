@@ -23,6 +23,10 @@ import sys
 import time
 
 
+def checksum(*arrays) -> str:
+    return hashlib.sha256(b"".join(a.tobytes() for a in arrays)).hexdigest()[:16]
+
+
 def one_process(env_name: str, batch: int, steps: int) -> dict:
     import jax
     import numpy as np
@@ -42,9 +46,11 @@ def one_process(env_name: str, batch: int, steps: int) -> dict:
     t0 = time.perf_counter()
     obs, reward = (np.asarray(x) for x in compiled(jax.random.PRNGKey(0)))
     seconds = time.perf_counter() - t0
+    again = (np.asarray(x) for x in compiled(jax.random.PRNGKey(0)))  # the same program once more, in-process
     return {
         "device": jax.devices()[0].device_kind,
-        "checksum": hashlib.sha256(obs.tobytes() + reward.tobytes()).hexdigest()[:16],  # every bit
+        "checksum": checksum(obs, reward),  # every bit
+        "same_call_again": checksum(*again) == checksum(obs, reward),
         "mean_last_reward": float(reward.mean()),
         "sim_steps_per_s": batch * steps / seconds,
     }
@@ -84,10 +90,10 @@ def main() -> None:
             sys.exit(f"process {i} failed:\n{stderr[-2000:]}")
         results.append(json.loads(stdout.strip().splitlines()[-1]))
         print(f"process {i}: {results[-1]}", flush=True)
-    same = len({r["checksum"] for r in results}) == 1
+    same = len({r["checksum"] for r in results}) == 1 and all(r["same_call_again"] for r in results)
     flags = env.get("XLA_FLAGS", "")
     print(f"{args.env} x {args.batch} envs x {args.steps} steps, XLA_FLAGS={flags!r}: ", end="")
-    print("the same in every process" if same else "processes DIFFER")
+    print("the same in every process and call" if same else "processes or calls DIFFER")
     sys.exit(0 if same else 1)
 
 

@@ -43,17 +43,21 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
         ENV="reacher1d",
         BENCH_ARGS="--smoke",
         TRAIN_ARGS="budget=smoke",
+        DET_ARGS="--batch 8 --steps 20",
         BUDGET_S="900",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    for step in ("bench", "train_cold", "bench_variants", "bench_pd", "train_warm"):
+    for step in ("bench", "train_cold", "determinism", "determinism_ops", "bench_variants", "bench_pd"):
         assert f"{step}: rc 0" in proc.stdout, proc.stdout
-    assert "bench_triton" not in proc.stdout
+    assert "train_warm: rc 0" in proc.stdout
+    assert "bench_triton" not in proc.stdout and "bench_detops" not in proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert len(returned) <= 8 and "gpu_bench.tgz" in returned, returned
     assert "bench_reacher1d_profile.md" in returned and "bench_reacher1d_variants.md" in returned
     steps = (out / "steps.txt").read_text()
     assert "bench: rc 0" in steps and "train_warm: rc 0" in steps and '"wall_s"' in steps
+    # determinism.py's verdicts come back in steps.txt, not only in the .tgz
+    assert steps.count("the same in every process and call") == 2, steps
     with tarfile.open(out / "gpu_bench.tgz") as tgz:
         names = tgz.getnames()
         bench, variants = (
@@ -65,10 +69,27 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     # the A/B step: the PPO phase with the scan unrolled and without the start pool, beside the plain one
     table = (out / "bench_reacher1d_variants.md").read_text()
     assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"]["sim_steps_per_s"] > 0  # --no-raw
-    for variant in ("unroll=2", "start_pool=false"):
+    for variant in ("unroll=2", "unroll=4", "start_pool=false"):
         assert variants["ppo_variants"][variant]["ppo_phase"]["sim_steps_per_s"] > 0, variant
         assert f"| PPO phase, {variant} | 32 |" in table, table
     # the unroll is the bi-level step's, shared by PGPE: its PGPE phase is timed too (pop 8 x 4 rollouts)
     assert variants["ppo_variants"]["unroll=2"]["pgpe_phase"]["sim_steps_per_s"] > 0
     assert "| PGPE phase, unroll=2 | 32 |" in table, table
     assert variants["ppo_variants"]["start_pool=false"]["pgpe_phase"] is None
+
+
+def test_gpu_bench_steps_runs_only_the_steps_named(tmp_path):
+    """STEPS picks steps by name (a short call for what an earlier one did not reach); the rest do not run."""
+    proc = run_gpu_script(
+        "gpu_bench.sh",
+        tmp_path,
+        timeout=300,
+        ENV="reacher1d",
+        STEPS="determinism",
+        DET_ARGS="--batch 8 --steps 20",
+        BUDGET_S="200",
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    steps = (tmp_path / "out" / "steps.txt").read_text()
+    assert steps.startswith("determinism: rc 0") and steps.count(": rc ") == 1, steps
+    assert "the same in every process and call" in steps, steps

@@ -38,7 +38,9 @@ def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
     assert "stopping the runs still going at" in proc.stdout, proc.stdout
     assert "the eval of 2 runs needs 130 s" in proc.stdout, proc.stdout
     assert "reacher1d-torque-seed0: rc 143" in proc.stdout, proc.stdout  # stopped, not its timeout's 124
-    assert re.search(r"reacher1d-pd-seed0: rc (124|143) ", proc.stdout), proc.stdout  # timeout or stop
+    # its timeout, or the stop: obeyed (143), or killed 15 s after it on a loaded machine (137, seen when
+    # the gpu_bench dry run ran beside this one)
+    assert re.search(r"reacher1d-pd-seed0: rc (124|137|143) ", proc.stdout), proc.stdout
     assert "eval: rc 0" in proc.stdout, proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert returned == [
@@ -75,4 +77,5 @@ def test_determinism_script_finds_the_cpu_reproducible():
     lines = proc.stdout.splitlines()
     checksums = {line.split("'checksum': ")[1].split(",")[0] for line in lines if line.startswith("process ")}
     assert len(checksums) == 1 and len(lines) == 3, proc.stdout
-    assert lines[-1].endswith("--xla_gpu_deterministic_ops=true': the same in every process"), proc.stdout
+    verdict = "--xla_gpu_deterministic_ops=true': the same in every process and call"
+    assert lines[-1].endswith(verdict), proc.stdout
