@@ -55,6 +55,34 @@ def test_torque_is_16_repeated_torques_and_the_reward_their_sum(env):
     np.testing.assert_allclose(reward, rewards.sum(), rtol=1e-6)
 
 
+def test_the_unrolled_substep_scan_steps_as_the_plain_one():
+    """`substep_unroll` (BiLevelEnv.unroll) is a speed knob: the trainer builds its bi-level step with it,
+    the step it compiles gives the same trajectory to float rounding (XLA fuses the unrolled body anew, so
+    not bit for bit), and an evaluation compiles the plain one (runs differing only there are one method)."""
+    from evoctl.config import EnvConfig, TrainConfig
+    from evoctl.evaluate import _evaluation_config
+    from evoctl.train import Trainer
+
+    cfg = TrainConfig(env=EnvConfig(name="reacher1d"), substep_unroll=4)
+    trainer = Trainer(cfg)
+    assert trainer.bilevel.unroll == 4 and _evaluation_config(cfg).substep_unroll == 1
+    plain = BiLevelEnv(trainer.bilevel.env, trainer.bilevel.controller)
+    params = trainer.bilevel.controller.init(jax.random.PRNGKey(1))
+
+    def episode_start(bilevel):
+        @jax.jit
+        def run(key):
+            sim = bilevel.env.reset(key)
+            for action in (0.9, -0.4, 0.2):  # three high-level steps under the MLP's share 0.5
+                sim, reward = bilevel.hl_step(sim, jnp.array([action]), params, jnp.float32(0.5))
+            return sim.pipeline_state.q, sim.pipeline_state.qd, reward
+
+        return run(jax.random.PRNGKey(0))
+
+    for got, want in zip(episode_start(trainer.bilevel), episode_start(plain), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("controller", ["pd", "torque_500hz"])
 def test_an_episode_is_exactly_1000_simulator_steps(env, controller):
     bilevel = BiLevelEnv(env, make_controller(controller, env))

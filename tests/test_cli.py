@@ -109,7 +109,14 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     )
     assert light.returncode == 0, light.stderr
     assert not {"jax", "brax", "mujoco", "orbax", "flax"} & set(json.loads(light.stdout))
-    bad_values = ["pgpe.pop_size=3", "ppo.num_minibatches=3", "env.kp=-1", "seed=-1", "pgpe.optimizer=lion"]
+    bad_values = [
+        "pgpe.pop_size=3",
+        "ppo.num_minibatches=3",
+        "env.kp=-1",
+        "seed=-1",
+        "pgpe.optimizer=lion",
+        "substep_unroll=0",
+    ]
     for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
         args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]
         result = run_python("-c", _LOADED_AFTER, "train", *args)

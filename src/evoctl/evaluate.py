@@ -91,8 +91,9 @@ def env_label(cfg: EnvConfig) -> str:
 
 
 # Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
-# differ only there share one compiled `evaluate` (`devices` only shards training).
-RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
+# differ only there share one compiled `evaluate` (`devices` only shards training; `substep_unroll` is how the
+# bi-level step is compiled, evaluated at 1).
+RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None, "substep_unroll": 1}
 # Budget keys that do not change what a run trains, so not a variant: the length of the run's own final
 # evaluation (summary.json), and how its PPO updates and PGPE generations are split between progress reports
 # (the same updates and generations, bit for bit: tests/test_evocontrol.py).

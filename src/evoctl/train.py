@@ -128,7 +128,8 @@ class Trainer:
     @functools.cached_property
     def bilevel(self) -> BiLevelEnv:
         env = make_env(self.cfg.env.name, **self.cfg.env.overrides)
-        return BiLevelEnv(env, make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides))
+        controller = make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides)
+        return BiLevelEnv(env, controller, unroll=self.cfg.substep_unroll)
 
     @functools.cached_property
     def vec_env(self) -> VecBiLevelEnv:
