@@ -19,10 +19,6 @@ resume: null
 # devices: how many local accelerators split the PPO env batch and the PGPE population (one 1-D mesh; see
 # docs/scaling.md); null: all of them. ppo.num_envs and pgpe.pop_size must be divisible by the count.
 devices: null
-# substep_unroll: simulator steps per iteration of the high-level step's 16-substep scan, in both phases. A
-# speed knob (docs/performance.md: 2 gave the PPO phase +3.6% on an H100) at some compile time; it changes the
-# numbers in their last bits only, and evoctl eval evaluates at 1 (runs differing only here are one method).
-substep_unroll: 1
 
 hydra:
   # .hydra/ (the composed config, Hydra's and the overrides) is written by evoctl once the job holds its

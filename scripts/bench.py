@@ -244,7 +244,7 @@ def main() -> None:
         default=[],
         metavar="N",
         help="also time the PGPE and PPO phases with the high-level step's substep scan unrolled N steps "
-        "(repeatable; the config's substep_unroll, which both phases share)",
+        "(repeatable; training unrolls only the PPO phase's: ppo.substep_unroll)",
     )
     parser.add_argument("--no-pgpe", action="store_true", help="skip the PGPE phase")
     parser.add_argument(
@@ -321,7 +321,10 @@ def main() -> None:
         ppo_cfg = dataclasses.replace(cfg.ppo, **overrides)
         variants.append((variant, Trainer(dataclasses.replace(cfg, ppo=ppo_cfg)), False))
     for unroll in args.substep_unroll:  # the same config, the bi-level step of both phases unrolled
-        unrolled = Trainer(dataclasses.replace(cfg, substep_unroll=unroll))
+        # the PPO phase's through its config (ppo.substep_unroll), the PGPE phase's (which training keeps
+        # at 1) through the Trainer's bi-level step
+        unrolled = Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, substep_unroll=unroll)))
+        unrolled.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=unroll)  # the cached one
         variants.append((f"unroll={unroll}", unrolled, True))
     for variant, variant_trainer, changes_pgpe in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))

@@ -56,17 +56,21 @@ def test_torque_is_16_repeated_torques_and_the_reward_their_sum(env):
 
 
 def test_the_unrolled_substep_scan_steps_as_the_plain_one():
-    """`substep_unroll` (BiLevelEnv.unroll) is a speed knob: the trainer builds its bi-level step with it,
-    the step it compiles gives the same trajectory to float rounding (XLA fuses the unrolled body anew, so
-    not bit for bit), and an evaluation compiles the plain one (runs differing only there are one method)."""
+    """`ppo.substep_unroll` (BiLevelEnv.unroll) is a speed knob of the PPO rollouts: the trainer builds their
+    bi-level step with it (PGPE's stays plain), that step gives the same trajectory to float rounding (XLA
+    fuses the unrolled body anew, so not bit for bit), and an evaluation compiles the plain one and counts
+    runs that differ only there as one method."""
+    from evoctl.algos.configs import PPOConfig
     from evoctl.config import EnvConfig, TrainConfig
-    from evoctl.evaluate import _evaluation_config
+    from evoctl.evaluate import _evaluation_config, _training_keys
     from evoctl.train import Trainer
 
-    cfg = TrainConfig(env=EnvConfig(name="reacher1d"), substep_unroll=4)
+    cfg = TrainConfig(env=EnvConfig(name="reacher1d"), ppo=PPOConfig(substep_unroll=4))
     trainer = Trainer(cfg)
-    assert trainer.bilevel.unroll == 4 and _evaluation_config(cfg).substep_unroll == 1
-    plain = BiLevelEnv(trainer.bilevel.env, trainer.bilevel.controller)
+    assert trainer.vec_env.bilevel.unroll == 4 and trainer.bilevel.unroll == 1
+    assert _evaluation_config(cfg).ppo.substep_unroll == 1
+    assert _training_keys(cfg) == _training_keys(TrainConfig(env=EnvConfig(name="reacher1d")))
+    plain = trainer.bilevel
     params = trainer.bilevel.controller.init(jax.random.PRNGKey(1))
 
     def episode_start(bilevel):
@@ -79,7 +83,7 @@ def test_the_unrolled_substep_scan_steps_as_the_plain_one():
 
         return run(jax.random.PRNGKey(0))
 
-    for got, want in zip(episode_start(trainer.bilevel), episode_start(plain), strict=True):
+    for got, want in zip(episode_start(trainer.vec_env.bilevel), episode_start(plain), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 

@@ -115,7 +115,7 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
         "env.kp=-1",
         "seed=-1",
         "pgpe.optimizer=lion",
-        "substep_unroll=0",
+        "ppo.substep_unroll=0",
     ]
     for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
         args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]

@@ -153,9 +153,6 @@ class TrainConfig:
     seed: int = 0
     resume: str | None = None
     devices: int | None = None
-    # simulator steps per iteration of the high-level step's substep scan (BiLevelEnv.unroll): a speed knob
-    # of both phases, which changes the numbers in their last bits only (XLA fuses the unrolled body anew)
-    substep_unroll: int = 1
 
     def __post_init__(self):
         # The count against this machine's devices is checked when the mesh is built (`sharding.make_mesh`):
@@ -163,9 +160,6 @@ class TrainConfig:
         check_seed(self.seed)
         _check_finite(self)
         check_devices(self.devices)
-        unroll = self.substep_unroll
-        if isinstance(unroll, bool) or not isinstance(unroll, int) or not 1 <= unroll <= SUBSTEPS:
-            raise ValueError(f"substep_unroll must be an int in [1, {SUBSTEPS}], got {unroll!r}")
         # resume=<run_dir> trains the saved config: train.py checks its batches, not these
         if self.devices is not None and self.resume in (None, AUTO_RESUME):
             check_divisible(self.devices, batch_sizes(self))
@@ -261,7 +255,7 @@ def register_schemas() -> None:
 
 
 def top_level_keys() -> list[str]:
-    """The config's top-level keys (TrainConfig's fields: the groups, then seed, resume, devices...)."""
+    """The config's top-level keys (TrainConfig's fields: the groups, then seed, resume, devices)."""
     return [f.name for f in dataclasses.fields(TrainConfig)]
 
 

@@ -91,9 +91,8 @@ def env_label(cfg: EnvConfig) -> str:
 
 
 # Config fields that do not change what a checkpoint's policies do: evaluation resets them, so runs that
-# differ only there share one compiled `evaluate` (`devices` only shards training; `substep_unroll` is how the
-# bi-level step is compiled, evaluated at 1).
-RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None, "substep_unroll": 1}
+# differ only there share one compiled `evaluate` (`devices` only shards training).
+RUN_ONLY_FIELDS = {"seed": 0, "resume": None, "devices": None}
 # Budget keys that do not change what a run trains, so not a variant: the length of the run's own final
 # evaluation (summary.json), and how its PPO updates and PGPE generations are split between progress reports
 # (the same updates and generations, bit for bit: tests/test_evocontrol.py).
@@ -102,6 +101,8 @@ UNTRAINED_BUDGET_KEYS = {
     "ppo_chunks": BudgetConfig.ppo_chunks,
     "pgpe_chunks": BudgetConfig.pgpe_chunks,
 }
+# PPO keys of the same kind: how the PPO rollouts' bi-level step is compiled (its last bits only)
+UNTRAINED_PPO_KEYS = {"substep_unroll": 1}
 
 
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
@@ -118,11 +119,12 @@ def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:
 
 
 def _evaluation_config(cfg: TrainConfig) -> TrainConfig:
-    """`cfg` but for what its evaluation does not depend on (RUN_ONLY_FIELDS, UNTRAINED_BUDGET_KEYS): the key
-    of the evaluation trainer its runs share."""
+    """`cfg` but for what its evaluation does not depend on (RUN_ONLY_FIELDS, UNTRAINED_BUDGET_KEYS,
+    UNTRAINED_PPO_KEYS): the key of the evaluation trainer its runs share."""
     independent = {k: v for k, v in RUN_ONLY_FIELDS.items() if k in {f.name for f in dataclasses.fields(cfg)}}
     budget = dataclasses.replace(cfg.budget, **UNTRAINED_BUDGET_KEYS)
-    return dataclasses.replace(cfg, budget=budget, **independent)
+    ppo = dataclasses.replace(cfg.ppo, **UNTRAINED_PPO_KEYS)
+    return dataclasses.replace(cfg, budget=budget, ppo=ppo, **independent)
 
 
 def _evaluation_order(run_dirs: list[Path]) -> list[Path]:
@@ -530,13 +532,15 @@ def _method_groups(runs: list[tuple[Path, TrainConfig]]) -> dict[str, list[tuple
 
 def _training_keys(cfg: TrainConfig) -> dict[str, object]:
     """The config keys, dotted, that can tell two runs of one method apart in the table: all but those that
-    do not change what a run trains (RUN_ONLY_FIELDS, UNTRAINED_BUDGET_KEYS), the env's (rows, not columns),
-    the anneal's (`method_name` has what of it matters) and, for a low level PGPE does not train, PGPE's."""
+    do not change what a run trains (RUN_ONLY_FIELDS, UNTRAINED_BUDGET_KEYS, UNTRAINED_PPO_KEYS), the env's
+    (rows, not columns), the anneal's (`method_name` has what of it matters) and, for a low level PGPE does
+    not train, PGPE's."""
     from evoctl.controllers import CONTROLLERS
 
     controller = CONTROLLERS[cfg.lowlevel.name].func  # a partial of the controller class
     unread = ("env.", "anneal.") + (() if controller.trainable else ("pgpe.",))
     untrained = {*RUN_ONLY_FIELDS, *(f"budget.{name}" for name in UNTRAINED_BUDGET_KEYS)}
+    untrained |= {f"ppo.{name}" for name in UNTRAINED_PPO_KEYS}
     # a low-level option left unset trains its controller's own default, as one set to it does (as an env's
     # option does): both read as that default, `[64, 64]`, or `default` where it is per joint (max_delta)
     defaults = {f.name: f.default for f in dataclasses.fields(controller)}

@@ -128,12 +128,12 @@ class Trainer:
     @functools.cached_property
     def bilevel(self) -> BiLevelEnv:
         env = make_env(self.cfg.env.name, **self.cfg.env.overrides)
-        controller = make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides)
-        return BiLevelEnv(env, controller, unroll=self.cfg.substep_unroll)
+        return BiLevelEnv(env, make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides))
 
     @functools.cached_property
     def vec_env(self) -> VecBiLevelEnv:
-        return VecBiLevelEnv(self.bilevel, self.cfg.ppo.num_envs, start_pool=self.cfg.ppo.start_pool)
+        bilevel = dataclasses.replace(self.bilevel, unroll=self.cfg.ppo.substep_unroll)
+        return VecBiLevelEnv(bilevel, self.cfg.ppo.num_envs, start_pool=self.cfg.ppo.start_pool)
 
     @functools.cached_property
     def mesh(self) -> jax.sharding.Mesh:

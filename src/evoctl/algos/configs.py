@@ -39,13 +39,17 @@ class PPOConfig:
     normalize_reward: bool = True
     # The PPO env batch's auto-resets draw from a pool of fresh starts (VecBiLevelEnv.start_pool).
     start_pool: bool = True
+    # Simulator steps per iteration of the bi-level step's substep scan in the PPO phase's rollouts
+    # (BiLevelEnv.unroll): fewer, larger kernel launches for more compile time; the numbers change in their
+    # last bits only. The PGPE phase and evaluation keep 1 (unrolled, PGPE's 8192-env step was slower).
+    substep_unroll: int = 1
 
     def __post_init__(self):
         # YAML and OmegaConf hand sequences over as lists; a list field would make the config unhashable
         # and so unusable as a static jit argument.
         if isinstance(self.hidden_sizes, list):
             object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
-        for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches"):
+        for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches", "substep_unroll"):
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"ppo.{name} must be a positive integer, got {value!r}")
