@@ -18,8 +18,9 @@
 # 3. BASELINE_SRC's phases (bench.py --no-raw), when given
 # 4. scripts/determinism.py: is the raw physics the same in two processes (determinism), and under
 #    XLA_FLAGS=--xla_gpu_deterministic_ops=true (determinism_ops)?
-# 5. A/Bs in one process: the high-level step's substep scan unrolled by each of UNROLLS (default "2 4": the
-#    PGPE and PPO phases), and the PPO phase with each of PPO_VARIANTS (default start_pool=false: no start pool)
+# 5. A/Bs in one process: the high-level step's substep scan unrolled by each of UNROLLS (default 2: the PGPE
+#    and PPO phases), and the PPO phase with each of PPO_VARIANTS (default: no start pool, and its rollouts'
+#    scan unrolled 4 and 8, ppo.substep_unroll)
 # 6. bench.py --no-raw under XLA_FLAGS=--xla_gpu_deterministic_ops=true (bench_detops: what reproducibility
 #    costs), then under --xla_gpu_triton_gemm_any=true; GPU flags, so both are skipped without nvidia-smi
 # 7. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
@@ -33,8 +34,8 @@ set -u
 t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 read -ra bench_args <<< "${BENCH_ARGS:-}"; read -ra train_args <<< "${TRAIN_ARGS:-}"  # extra words for each
-read -ra det_args <<< "${DET_ARGS:-}"; unrolls=(); for n in ${UNROLLS:-2 4}; do unrolls+=(--substep-unroll "$n"); done
-ppo_variants=(); for v in ${PPO_VARIANTS-start_pool=false}; do ppo_variants+=(--ppo-variant "$v"); done
+read -ra det_args <<< "${DET_ARGS:-}"; unrolls=(); for n in ${UNROLLS-2}; do unrolls+=(--substep-unroll "$n"); done
+ppo_variants=(); for v in ${PPO_VARIANTS-start_pool=false substep_unroll=4 substep_unroll=8}; do ppo_variants+=(--ppo-variant "$v"); done
 STEPS=${STEPS:-}  # empty: every step
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W"
