@@ -246,6 +246,12 @@ def main() -> None:
         help="also time the PGPE and PPO phases with the high-level step's substep scan unrolled N steps "
         "(repeatable; training unrolls only the PPO phase's: ppo.substep_unroll)",
     )
+    parser.add_argument(
+        "--lean-carry",
+        action="store_true",
+        help="also time the PGPE and PPO phases with BiLevelEnv.lean_carry (only the MJX leaves a step reads "
+        "carried through the substep scan; experimental)",
+    )
     parser.add_argument("--no-pgpe", action="store_true", help="skip the PGPE phase")
     parser.add_argument(
         "--profile",
@@ -326,6 +332,10 @@ def main() -> None:
         unrolled = Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, substep_unroll=unroll)))
         unrolled.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=unroll)  # the cached one
         variants.append((f"unroll={unroll}", unrolled, True))
+    if args.lean_carry:  # both phases' bi-level step (the PPO phase's keeps the config's unroll)
+        lean = Trainer(cfg)
+        lean.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, lean_carry=True)
+        variants.append(("lean_carry", lean, True))
     for variant, variant_trainer, changes_pgpe in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
         result["ppo_variants"][variant] = {

@@ -87,6 +87,34 @@ def test_the_unrolled_substep_scan_steps_as_the_plain_one():
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
+def test_the_lean_carry_carries_only_what_a_step_reads_and_steps_as_the_full_one(env):
+    """BiLevelEnv.lean_carry: of the MJX state's leaves the scan carries the few a step reads (qpos, qvel, the
+    warm start... not the derived fields it recomputes), and three high-level steps end where the full carry's
+    do, to float rounding (another fusion); the leaves it reads are the ones it carries."""
+    import dataclasses
+
+    full = BiLevelEnv(env, make_controller("mlp", env))
+    lean = dataclasses.replace(full, lean_carry=True)
+    sim = env.reset(jax.random.PRNGKey(0))
+    carried = lean._read_leaves(sim)
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(sim.pipeline_state)[0]]
+    kept = {p for p, c in zip(paths, carried, strict=True) if c}
+    assert {".qpos", ".qvel", ".q", ".qd"} <= kept and ".xpos" not in kept and len(kept) < len(paths) / 4
+    params = full.controller.init(jax.random.PRNGKey(1))
+
+    def three_steps(bilevel):
+        @jax.jit
+        def run(sim):
+            for action in (0.9, -0.4, 0.2):
+                sim, reward = bilevel.hl_step(sim, jnp.array([action]), params, jnp.float32(0.5))
+            return sim.obs, sim.pipeline_state.q, sim.pipeline_state.qd, reward
+
+        return run(sim)
+
+    for got, want in zip(three_steps(lean), three_steps(full), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("controller", ["pd", "torque_500hz"])
 def test_an_episode_is_exactly_1000_simulator_steps(env, controller):
     bilevel = BiLevelEnv(env, make_controller(controller, env))

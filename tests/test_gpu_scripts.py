@@ -7,6 +7,7 @@ scripts/determinism.py, which asks the card whether an env's physics agrees bit 
 on the CPU it must.
 """
 
+import json
 import re
 import tarfile
 
@@ -79,3 +80,17 @@ def test_determinism_script_finds_the_cpu_reproducible():
     assert len(checksums) == 1 and len(lines) == 3, proc.stdout
     verdict = "--xla_gpu_deterministic_ops=true': the same in every process and call"
     assert lines[-1].endswith(verdict), proc.stdout
+
+
+def test_step_ops_counts_the_ops_a_substep_adds_and_the_lean_carry_removes(tmp_path):
+    """scripts/step_ops.py on reacher1d: the bi-level substep compiles to more ops than the raw step (its
+    whole state carried and written out), and BiLevelEnv.lean_carry to fewer than the plain substep."""
+    out = tmp_path / "ops.json"
+    proc = run_python(str(SCRIPTS / "step_ops.py"), "--env", "reacher1d", "--batch", "8", "--out", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
+    assert "| **all** |" in proc.stdout, proc.stdout
+    record = json.loads(out.read_text())
+    raw, plain, lean = (
+        sum(record[k].values()) for k in ("raw_step", "bilevel_substep", "bilevel_substep_lean_carry")
+    )
+    assert 0 < raw < plain and lean < plain, (raw, plain, lean)

@@ -58,11 +58,20 @@ class BiLevelEnv:
 
     unroll: simulator steps per iteration of the high-level step's `lax.scan` (its `unroll`); more trades
     compile time for fewer loop iterations (`scripts/bench.py --substep-unroll`).
+
+    lean_carry: carry through the substep scan only the leaves of the MJX state that a simulator step (or
+    the low level's reading) reads: qpos, qvel, the warm start, the previous step's link poses a reward
+    differences... (found by dead-code elimination of the step's jaxpr: `_read_leaves`), not the ~40
+    derived fields each step recomputes. Those are then not written out on every step; in the state returned
+    they are the high-level step's input's (stale: nothing outside env.step may read them). XLA:CPU counts 14%
+    fewer ops per simulator step on ant (`scripts/step_ops.py`); the numbers change in their last bits only
+    (another fusion). Experimental: not measured on a GPU, off by default (`scripts/bench.py --lean-carry`).
     """
 
     env: EvoEnv
     controller: LowLevelController
     unroll: int = 1
+    lean_carry: bool = False
 
     @property
     def substeps(self) -> int:
@@ -86,14 +95,65 @@ class BiLevelEnv:
         qd = sim.pipeline_state.qd[joints.qvel_adr]
         return JointReading(obs=sim.obs, q=q, qd=qd)
 
+    def _read_leaves(self, sim: State) -> list[bool]:
+        """Per leaf of sim.pipeline_state: whether the scan must carry it. The least set closed under a
+        simulator step: the leaves that the step's other outputs (obs, reward, done, metrics, info), the low
+        level's reading, and the new values of the set itself depend on, by dead-code elimination of the
+        step's jaxpr, traced on shapes only. (Asking for every output instead keeps every leaf: MJX's own
+        scan over frames passes each one through.)"""
+        from jax._src.interpreters import partial_eval as pe
+
+        leaves, treedef = jax.tree.flatten(sim.pipeline_state)
+        shapes = lambda tree: jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)), tree
+        )
+        torque = jax.ShapeDtypeStruct((self.env.action_size,), jnp.float32)
+
+        def step(pipeline_leaves, rest, torque):
+            state = rest.replace(pipeline_state=jax.tree.unflatten(treedef, pipeline_leaves))
+            stepped = self.env.step(state, torque)
+            return (
+                jax.tree.leaves(stepped.pipeline_state),
+                stepped.replace(pipeline_state=None),
+                self.reading(state),
+            )
+
+        jaxpr = jax.make_jaxpr(step)(shapes(leaves), shapes(sim.replace(pipeline_state=None)), torque).jaxpr
+        others = len(jaxpr.outvars) - len(leaves)
+        carried = [False] * len(leaves)
+        while True:
+            _, used = pe.dce_jaxpr(jaxpr, carried + [True] * others)
+            grown = [a or b for a, b in zip(carried, used[: len(leaves)], strict=True)]
+            if grown == carried:
+                return carried
+            carried = grown
+
     def hl_step(
         self, sim: State, hl_action: jax.Array, ll_params: Any, alpha: jax.Array
     ) -> tuple[State, jax.Array]:
         """Algorithm 1. sim: one env's state; hl_action: [hl_action_size]. Returns (state, summed reward)."""
         ctrl_state = self.controller.begin(hl_action, self.reading(sim))
+        # With lean_carry the scan carries the state less its MJX state (`rest`) and the MJX leaves a step
+        # reads (`kept`); the others are the input's, loop-invariant. Without, the state itself (kept: []).
+        base, treedef = jax.tree.flatten(sim.pipeline_state)
+        carried = self._read_leaves(sim) if self.lean_carry else None
+
+        def split(state: State) -> tuple[State, list]:
+            if carried is None:
+                return state, []
+            leaves = jax.tree.leaves(state.pipeline_state)
+            return state.replace(pipeline_state=None), [x for x, c in zip(leaves, carried, strict=True) if c]
+
+        def join(rest: State, kept: list) -> State:
+            if carried is None:
+                return rest
+            it = iter(kept)
+            leaves = [next(it) if c else x for x, c in zip(base, carried, strict=True)]
+            return rest.replace(pipeline_state=jax.tree.unflatten(treedef, leaves))
 
         def sim_step(carry, _):
-            sim, ctrl_state, reward, alive = carry
+            rest, kept, ctrl_state, reward, alive = carry
+            sim = join(rest, kept)
             torque, ctrl_state = self.controller.apply(
                 ll_params, ctrl_state, hl_action, self.reading(sim), alpha
             )
@@ -101,13 +161,16 @@ class BiLevelEnv:
             sim = freeze_after_end(live, stepped, sim)
             reward = reward + jnp.where(live, stepped.reward, 0.0)
             alive = alive * (1.0 - stepped.done)
-            return (sim, ctrl_state, reward, alive), None
+            return (*split(sim), ctrl_state, reward, alive), None
 
         alive = 1.0 - sim.done
-        (sim, _, reward, _), _ = jax.lax.scan(
-            sim_step, (sim, ctrl_state, jnp.zeros(()), alive), length=self.substeps, unroll=self.unroll
+        (rest, kept, _, reward, _), _ = jax.lax.scan(
+            sim_step,
+            (*split(sim), ctrl_state, jnp.zeros(()), alive),
+            length=self.substeps,
+            unroll=self.unroll,
         )
-        return sim, reward
+        return join(rest, kept), reward
 
 
 @struct.dataclass
