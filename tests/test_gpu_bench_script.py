@@ -44,8 +44,9 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
         BENCH_ARGS="--smoke",
         TRAIN_ARGS="budget=smoke",
         DET_ARGS="--batch 8 --steps 20",
-        # not the default's unroll 4 and 8: minutes of CPU compile
-        PPO_VARIANTS="start_pool=false substep_unroll=2",
+        # not the default's (no start pool, unroll 4 and 8): minutes of CPU compile; unroll 2's PPO programs
+        # are the unroll=2 variant's, from the cache
+        PPO_VARIANTS="substep_unroll=2",
         BUDGET_S="900",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -71,13 +72,13 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     # the A/B step: the PPO phase with the scan unrolled and without the start pool, beside the plain one
     table = (out / "bench_reacher1d_variants.md").read_text()
     assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"]["sim_steps_per_s"] > 0  # --no-raw
-    for variant in ("unroll=2", "lean_carry", "start_pool=false", "substep_unroll=2"):
+    for variant in ("unroll=2", "lean_carry", "substep_unroll=2"):
         assert variants["ppo_variants"][variant]["ppo_phase"]["sim_steps_per_s"] > 0, variant
         assert f"| PPO phase, {variant} | 32 |" in table, table
     # the unroll is the bi-level step's, shared by PGPE: its PGPE phase is timed too (pop 8 x 4 rollouts)
     assert variants["ppo_variants"]["unroll=2"]["pgpe_phase"]["sim_steps_per_s"] > 0
     assert "| PGPE phase, unroll=2 | 32 |" in table and "| PGPE phase, lean_carry | 32 |" in table, table
-    assert variants["ppo_variants"]["start_pool=false"]["pgpe_phase"] is None
+    assert variants["ppo_variants"]["substep_unroll=2"]["pgpe_phase"] is None  # a PPO variant: PPO alone
 
 
 def test_gpu_bench_steps_runs_only_the_steps_named(tmp_path):
