@@ -69,7 +69,8 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     assert "./runs/reacher1d-mlp-seed0/summary.json" in names
     assert not any("checkpoints" in name or "_trace" in name for name in names)
     _check_bench(bench, (out / "bench_reacher1d.md").read_text())
-    # the A/B step: the PPO phase with the scan unrolled and without the start pool, beside the plain one
+    # the A/B step: both phases with the scan unrolled and with the lean carry, the PPO phase with a PPO
+    # variant, beside the plain ones
     table = (out / "bench_reacher1d_variants.md").read_text()
     assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"]["sim_steps_per_s"] > 0  # --no-raw
     for variant in ("unroll=2", "lean_carry", "substep_unroll=2"):
