@@ -209,6 +209,76 @@ def peak_memory_bytes() -> int | None:
     return stats.get("peak_bytes_in_use")
 
 
+def _replace_text(path: Path, text: str) -> None:
+    """path's text replaced whole (a temporary file renamed over it): a kill leaves the last version."""
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(text)
+    temporary.replace(path)
+
+
+def write_outputs(result: dict, args: argparse.Namespace) -> list[str]:
+    """<out>.json and the table <out>.md of what is measured so far (written again as each variant is
+    timed, so a run cut short by a time limit keeps what it had); returns the table's lines."""
+    result["peak_memory_bytes"] = peak_memory_bytes()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _replace_text(out.with_suffix(".json"), json.dumps(result, indent=2, default=str))
+    rows = [
+        ("raw physics", result["raw_pgpe_batch"]),
+        ("PGPE phase", result["pgpe_phase"]),
+        ("raw physics", result["raw_ppo_batch"]),
+        ("PPO rollouts alone", result["ppo_rollouts"]),
+        ("PPO phase", result["ppo_phase"]),
+    ]
+    for variant, timed in result["ppo_variants"].items():
+        rows += [
+            (f"PGPE phase, {variant}", timed["pgpe_phase"]),
+            (f"PPO rollouts alone, {variant}", timed["ppo_rollouts"]),
+            (f"PPO phase, {variant}", timed["ppo_phase"]),
+        ]
+    lines = [
+        f"{result['device_kind']} ({result['device']}), jax {result['jax']}, "
+        f"env {args.env}, lowlevel {args.lowlevel}",
+        "",
+        "| what | batch | sim steps/s | compile s |",
+        "|---|---|---|---|",
+    ]
+    for what, row in rows:
+        if row:
+            lines.append(
+                f"| {what} | {row['batch']} | {row['sim_steps_per_s'] / 1e6:.3f} M | {row['compile_s']:.1f} |"
+            )
+    lines.append("")
+    for phase in ("pgpe", "ppo"):
+        if f"{phase}_ratio" in result:
+            lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
+    solver = result["solver"]
+    if solver["iterations"] > 1 and solver["constraint_rows"] and not args.no_raw:
+        lines.append(
+            f"(this env's MJX solver iterates up to {solver['iterations']} times a step until it "
+            "converges, so a step costs more where more constraints are active: the raw rate, under random "
+            "actions, visits other states than the phases' policies, and a ratio is no bound; "
+            "docs/performance.md)"
+        )
+    lines.append(f"PPO phase time in its rollouts: {result['ppo_rollout_share']:.1%} (the rest: GAE, SGD)")
+    done_rates = result["ppo_rollouts"]
+    lines.append(
+        f"PPO rollouts: {done_rates['dones_per_hl_step']:.1f} episodes end per high-level step; some env's "
+        f"ends on {done_rates['hl_steps_with_a_done']:.0%} of them"
+    )
+    for variant, timed in result["ppo_variants"].items():
+        if result["raw_pgpe_batch"] and timed["pgpe_phase"]:
+            ratio = timed["pgpe_phase"]["sim_steps_per_s"] / result["raw_pgpe_batch"]["sim_steps_per_s"]
+            lines.append(f"PGPE / raw with {variant}: {ratio:.1%}")
+        if result["raw_ppo_batch"]:
+            ratio = timed["ppo_phase"]["sim_steps_per_s"] / result["raw_ppo_batch"]["sim_steps_per_s"]
+            lines.append(f"PPO / raw with {variant}: {ratio:.1%}")
+    if result["peak_memory_bytes"]:
+        lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
+    _replace_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -321,6 +391,7 @@ def main() -> None:
                 result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
             )
     result["ppo_variants"] = {}
+    write_outputs(result, args)
     variants = []  # (name, trainer, whether its PGPE phase differs from the plain one's)
     for variant in args.ppo_variant:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
@@ -345,72 +416,17 @@ def main() -> None:
             "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats)[0],
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),
         }
-    result["peak_memory_bytes"] = peak_memory_bytes()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
-    rows = [
-        ("raw physics", result["raw_pgpe_batch"]),
-        ("PGPE phase", result["pgpe_phase"]),
-        ("raw physics", result["raw_ppo_batch"]),
-        ("PPO rollouts alone", result["ppo_rollouts"]),
-        ("PPO phase", result["ppo_phase"]),
-    ]
-    for variant, timed in result["ppo_variants"].items():
-        rows += [
-            (f"PGPE phase, {variant}", timed["pgpe_phase"]),
-            (f"PPO rollouts alone, {variant}", timed["ppo_rollouts"]),
-            (f"PPO phase, {variant}", timed["ppo_phase"]),
-        ]
-    lines = [
-        f"{result['device_kind']} ({result['device']}), jax {result['jax']}, "
-        f"env {args.env}, lowlevel {args.lowlevel}",
-        "",
-        "| what | batch | sim steps/s | compile s |",
-        "|---|---|---|---|",
-    ]
-    for what, row in rows:
-        if row:
-            lines.append(
-                f"| {what} | {row['batch']} | {row['sim_steps_per_s'] / 1e6:.3f} M | {row['compile_s']:.1f} |"
-            )
-    lines.append("")
-    for phase in ("pgpe", "ppo"):
-        if f"{phase}_ratio" in result:
-            lines.append(f"{phase.upper()} / raw: {result[f'{phase}_ratio']:.1%}")
-    solver = result["solver"]
-    if solver["iterations"] > 1 and solver["constraint_rows"] and not args.no_raw:
-        lines.append(
-            f"(this env's MJX solver iterates up to {solver['iterations']} times a step until it "
-            "converges, so a step costs more where more constraints are active: the raw rate, under random "
-            "actions, visits other states than the phases' policies, and a ratio is no bound; "
-            "docs/performance.md)"
-        )
-    lines.append(f"PPO phase time in its rollouts: {result['ppo_rollout_share']:.1%} (the rest: GAE, SGD)")
-    done_rates = result["ppo_rollouts"]
-    lines.append(
-        f"PPO rollouts: {done_rates['dones_per_hl_step']:.1f} episodes end per high-level step; some env's "
-        f"ends on {done_rates['hl_steps_with_a_done']:.0%} of them"
-    )
-    for variant, timed in result["ppo_variants"].items():
-        if result["raw_pgpe_batch"] and timed["pgpe_phase"]:
-            ratio = timed["pgpe_phase"]["sim_steps_per_s"] / result["raw_pgpe_batch"]["sim_steps_per_s"]
-            lines.append(f"PGPE / raw with {variant}: {ratio:.1%}")
-        if result["raw_ppo_batch"]:
-            ratio = timed["ppo_phase"]["sim_steps_per_s"] / result["raw_ppo_batch"]["sim_steps_per_s"]
-            lines.append(f"PPO / raw with {variant}: {ratio:.1%}")
-    if result["peak_memory_bytes"]:
-        lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+        write_outputs(result, args)
+    lines = write_outputs(result, args)
     print("\n".join(lines))
     if args.profile:  # after the table is on disk: a profiler that fails on some machine costs only itself
-        trace = Path(f"{out}_trace")
+        trace = Path(f"{args.out}_trace")
         try:
             fresh = trainer.init(jax.random.PRNGKey(0))  # state.ppo went to ppo_phase (donated)
             profile = profile_ppo_rollouts(trainer, rollouts, fresh, args.ppo_updates, trace)
         except Exception as error:  # reported in the profile's file; the bench's results stand
             profile = [f"the profile failed: {type(error).__name__}: {error}"]
-        Path(f"{out}_profile.md").write_text("\n".join(profile) + "\n")
+        Path(f"{args.out}_profile.md").write_text("\n".join(profile) + "\n")
         print("\n".join(profile))
 
 
