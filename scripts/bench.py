@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import yaml
 
-from evoctl import sharding
+from evoctl import checkpoint, sharding
 
 
 def _timed(fn, *args):
@@ -210,7 +210,8 @@ def peak_memory_bytes() -> int | None:
 
 
 def _replace_text(path: Path, text: str) -> None:
-    """path's text replaced whole (a temporary file renamed over it): a kill leaves the last version."""
+    """path's text replaced whole (a temporary file renamed over it, as checkpoint.write_json does): a kill
+    leaves the last version."""
     temporary = path.with_name(path.name + ".tmp")
     temporary.write_text(text)
     temporary.replace(path)
@@ -222,7 +223,7 @@ def write_outputs(result: dict, args: argparse.Namespace) -> list[str]:
     result["peak_memory_bytes"] = peak_memory_bytes()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _replace_text(out.with_suffix(".json"), json.dumps(result, indent=2, default=str))
+    checkpoint.write_json(out.with_suffix(".json"), result)
     rows = [
         ("raw physics", result["raw_pgpe_batch"]),
         ("PGPE phase", result["pgpe_phase"]),
@@ -391,7 +392,7 @@ def main() -> None:
                 result[f"{phase}_phase"]["sim_steps_per_s"] / result[raw]["sim_steps_per_s"]
             )
     result["ppo_variants"] = {}
-    write_outputs(result, args)
+    lines = write_outputs(result, args)
     variants = []  # (name, trainer, whether its PGPE phase differs from the plain one's)
     for variant in args.ppo_variant:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
@@ -416,8 +417,7 @@ def main() -> None:
             "ppo_rollouts": ppo_rollouts(variant_trainer, variant_state, args.ppo_updates, args.repeats)[0],
             "ppo_phase": ppo_phase(variant_trainer, variant_state, args.ppo_updates, args.repeats),
         }
-        write_outputs(result, args)
-    lines = write_outputs(result, args)
+        lines = write_outputs(result, args)
     print("\n".join(lines))
     if args.profile:  # after the table is on disk: a profiler that fails on some machine costs only itself
         trace = Path(f"{args.out}_trace")

@@ -39,16 +39,14 @@ NOT_LAUNCHED = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"
 def _opcode(instruction: str) -> str:
     """The opcode of an HLO instruction line: `%x = f32[4]{0} add(...)`, `%w = (s32[], f32[2]) while(...)`."""
     rhs = instruction.split(" = ", 1)[1]
-    if rhs.startswith("("):  # a tuple type: skip past its closing parenthesis
+    rest = rhs.split(" ", 1)[1]
+    if rhs.startswith("("):  # a tuple type, spaces inside: what follows its closing parenthesis
         depth = 0
-        end = 0
-        for end, char in enumerate(rhs):  # noqa: B007 (read after the loop)
+        for end, char in enumerate(rhs):
             depth += (char == "(") - (char == ")")
             if depth == 0:
+                rest = rhs[end + 1 :].lstrip()
                 break
-        rest = rhs[end + 1 :].lstrip()
-    else:
-        rest = rhs.split(" ", 1)[1]
     return rest.split("(", 1)[0]
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from evoctl import checkpoint, scores
+from evoctl.algos.configs import PPOConfig
 from evoctl.catalog import LOWLEVEL_OPTIONS
 from evoctl.checkpoint import brief_error
 from evoctl.config import (
@@ -102,7 +103,7 @@ UNTRAINED_BUDGET_KEYS = {
     "pgpe_chunks": BudgetConfig.pgpe_chunks,
 }
 # PPO keys of the same kind: how the PPO rollouts' bi-level step is compiled (its last bits only)
-UNTRAINED_PPO_KEYS = {"substep_unroll": 1}
+UNTRAINED_PPO_KEYS = {"substep_unroll": PPOConfig.substep_unroll}
 
 
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:

@@ -61,11 +61,12 @@ class BiLevelEnv:
 
     lean_carry: carry through the substep scan only the leaves of the MJX state that a simulator step (or
     the low level's reading) reads: qpos, qvel, the warm start, the previous step's link poses a reward
-    differences... (found by dead-code elimination of the step's jaxpr: `_read_leaves`), not the ~40
-    derived fields each step recomputes. Those are then not written out on every step; in the state returned
-    they are the high-level step's input's (stale: nothing outside env.step may read them). XLA:CPU counts 14%
-    fewer ops per simulator step on ant (`scripts/step_ops.py`); the numbers change in their last bits only
-    (another fusion). Experimental: not measured on a GPU, off by default (`scripts/bench.py --lean-carry`).
+    differences... (found by dead-code elimination of the step's jaxpr: `_read_leaves`; 10 of ant's 104
+    leaves), not the derived fields each step recomputes. Those are then not written out on every step; in
+    the state returned they are the high-level step's input's (stale: nothing outside env.step may read
+    them). XLA:CPU counts 17% fewer ops per simulator step on ant (`scripts/step_ops.py`: 381 -> 318); the
+    numbers change in their last bits only (another fusion). Experimental: not measured on a GPU, off by
+    default (`scripts/bench.py --lean-carry`).
     """
 
     env: EvoEnv
