@@ -401,13 +401,11 @@ def main() -> None:
     for unroll in args.substep_unroll:  # the same config, the bi-level step of both phases unrolled
         # the PPO phase's through its config (ppo.substep_unroll), the PGPE phase's (which training keeps
         # at 1) through the Trainer's bi-level step
-        unrolled = Trainer(dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, substep_unroll=unroll)))
-        unrolled.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, unroll=unroll)  # the cached one
+        ppo_cfg = dataclasses.replace(cfg.ppo, substep_unroll=unroll)
+        unrolled = Trainer(dataclasses.replace(cfg, ppo=ppo_cfg), bilevel_options=(("unroll", unroll),))
         variants.append((f"unroll={unroll}", unrolled, True))
     if args.lean_carry:  # both phases' bi-level step (the PPO phase's keeps the config's unroll)
-        lean = Trainer(cfg)
-        lean.__dict__["bilevel"] = dataclasses.replace(trainer.bilevel, lean_carry=True)
-        variants.append(("lean_carry", lean, True))
+        variants.append(("lean_carry", Trainer(cfg, bilevel_options=(("lean_carry", True),)), True))
     for variant, variant_trainer, changes_pgpe in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
         result["ppo_variants"][variant] = {

@@ -115,6 +115,23 @@ def test_the_lean_carry_carries_only_what_a_step_reads_and_steps_as_the_full_one
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
+def test_a_trainer_with_bilevel_options_compiles_its_own_phases():
+    """Trainer(cfg, bilevel_options=...) (bench.py's A/B of the bi-level step) is not equal to Trainer(cfg):
+    the jitted phases take the Trainer as a static argument, and an equal one would be handed the plain
+    program (bench.py's lean_carry PGPE phase once timed the plain one so, compiling in 0 s)."""
+    from evoctl.config import EnvConfig, TrainConfig
+    from evoctl.train import Trainer
+
+    cfg = TrainConfig(env=EnvConfig(name="reacher1d"))
+    plain, lean = Trainer(cfg), Trainer(cfg, bilevel_options=(("lean_carry", True),))
+    assert plain != lean and hash(plain) != hash(lean)
+    assert lean.bilevel.lean_carry and lean.vec_env.bilevel.lean_carry and not plain.bilevel.lean_carry
+    state = plain.init(jax.random.PRNGKey(0))
+    args = (state.pgpe, state.ppo, jnp.float32(0.5))
+    hlo = [type(t).pgpe_phase.lower(t, *args, generations=1).as_text() for t in (plain, lean)]
+    assert hlo[0] != hlo[1]
+
+
 @pytest.mark.parametrize("controller", ["pd", "torque_500hz"])
 def test_an_episode_is_exactly_1000_simulator_steps(env, controller):
     bilevel = BiLevelEnv(env, make_controller(controller, env))

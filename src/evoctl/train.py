@@ -121,14 +121,21 @@ class TrainState:
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
-    """The static structure of a run: env, controller, PPO; built from the config, never mutated."""
+    """The static structure of a run: env, controller, PPO; built from the config, never mutated.
+
+    bilevel_options: BiLevelEnv fields set beside the config, for an A/B of the bi-level step
+    (`scripts/bench.py --lean-carry`, `--substep-unroll`). A field, not a later assignment: the jitted phases
+    take the Trainer as a static argument, compared by its fields, so a Trainer that differs from another only
+    here must not be equal to it (it would be handed the other's compiled program)."""
 
     cfg: TrainConfig
+    bilevel_options: tuple[tuple[str, Any], ...] = ()
 
     @functools.cached_property
     def bilevel(self) -> BiLevelEnv:
         env = make_env(self.cfg.env.name, **self.cfg.env.overrides)
-        return BiLevelEnv(env, make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides))
+        controller = make_controller(self.cfg.lowlevel.name, env, **self.cfg.lowlevel.overrides)
+        return BiLevelEnv(env, controller, **dict(self.bilevel_options))
 
     @functools.cached_property
     def vec_env(self) -> VecBiLevelEnv:
