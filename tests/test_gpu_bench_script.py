@@ -53,7 +53,7 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     for step in ("bench", "train_cold", "determinism", "determinism_ops", "bench_variants", "bench_pd"):
         assert f"{step}: rc 0" in proc.stdout, proc.stdout
     assert "train_warm: rc 0" in proc.stdout
-    assert "bench_triton" not in proc.stdout and "bench_detops" not in proc.stdout
+    assert not any(f"bench_{flag}" in proc.stdout for flag in ("triton", "detops", "cmdbuf")), proc.stdout
     returned = sorted(p.name for p in out.iterdir())
     assert len(returned) <= 8 and "gpu_bench.tgz" in returned, returned
     assert "bench_reacher1d_profile.md" in returned and "bench_reacher1d_variants.md" in returned
