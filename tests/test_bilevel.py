@@ -115,6 +115,23 @@ def test_the_lean_carry_carries_only_what_a_step_reads_and_steps_as_the_full_one
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
+def test_the_lean_carry_without_jaxs_dce_carries_every_leaf(env, monkeypatch):
+    """Where a JAX lacks the private dce_jaxpr (`_private_dce_jaxpr` gives None), lean_carry carries every
+    leaf and steps as the plain carry does, bit for bit."""
+    import dataclasses
+
+    from evoctl.envs import bilevel as bilevel_module
+
+    monkeypatch.setattr(bilevel_module, "_private_dce_jaxpr", lambda: None)
+    full = BiLevelEnv(env, make_controller("pd", env))
+    lean = dataclasses.replace(full, lean_carry=True)
+    sim = env.reset(jax.random.PRNGKey(0))
+    assert all(lean._read_leaves(sim))
+    step = lambda b: jax.jit(b.hl_step)(sim, jnp.array([0.5]), {}, jnp.float32(1.0))
+    for got, want in zip(jax.tree.leaves(step(lean)), jax.tree.leaves(step(full)), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_a_trainer_with_bilevel_options_compiles_its_own_phases():
     """Trainer(cfg, bilevel_options=...) (bench.py's A/B of the bi-level step) is not equal to Trainer(cfg):
     the jitted phases take the Trainer as a static argument, and an equal one would be handed the plain

@@ -11,6 +11,8 @@ steps.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import logging
 import math
 from typing import Any
 
@@ -21,6 +23,8 @@ from flax import struct
 
 from evoctl.controllers import JointReading, LowLevelController
 from evoctl.envs.core import EvoEnv
+
+log = logging.getLogger(__name__)
 
 
 def select(mask: jax.Array, on_true: Any, on_false: Any) -> Any:
@@ -50,6 +54,18 @@ def freeze_after_end(alive: jax.Array, stepped: State, sim: State) -> State:
     )
     obs, reward, done, metrics, info = frozen
     return stepped.replace(obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+
+@functools.cache
+def _private_dce_jaxpr():
+    """JAX's dead-code elimination of a jaxpr (`lean_carry`'s), or None, warned of once, where this JAX has
+    moved or dropped it: private API, checked against the pinned JAX range by tests/test_bilevel.py."""
+    try:
+        from jax._src.interpreters.partial_eval import dce_jaxpr
+    except (ImportError, AttributeError) as err:
+        log.warning("lean_carry: this JAX has no partial_eval.dce_jaxpr (%s): every leaf is carried", err)
+        return None
+    return dce_jaxpr
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,10 +117,12 @@ class BiLevelEnv:
         simulator step: the leaves that the step's other outputs (obs, reward, done, metrics, info), the low
         level's reading, and the new values of the set itself depend on, by dead-code elimination of the
         step's jaxpr, traced on shapes only. (Asking for every output instead keeps every leaf: MJX's own
-        scan over frames passes each one through.)"""
-        from jax._src.interpreters import partial_eval as pe
-
+        scan over frames passes each one through.) Where this JAX has no `dce_jaxpr` (a private API), every
+        leaf, with a warning: the plain carry's program."""
         leaves, treedef = jax.tree.flatten(sim.pipeline_state)
+        dce_jaxpr = _private_dce_jaxpr()
+        if dce_jaxpr is None:
+            return [True] * len(leaves)
         shapes = lambda tree: jax.tree.map(
             lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)), tree
         )
@@ -123,7 +141,7 @@ class BiLevelEnv:
         others = len(jaxpr.outvars) - len(leaves)
         carried = [False] * len(leaves)
         while True:
-            _, used = pe.dce_jaxpr(jaxpr, carried + [True] * others)
+            _, used = dce_jaxpr(jaxpr, carried + [True] * others)
             grown = [a or b for a, b in zip(carried, used[: len(leaves)], strict=True)]
             if grown == carried:
                 return carried
