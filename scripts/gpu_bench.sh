@@ -21,8 +21,8 @@
 # 5. A/Bs in one process: the high-level step's substep scan unrolled by each of UNROLLS (default 2: the PGPE
 #    and PPO phases), and the PPO phase with each of PPO_VARIANTS (default: no start pool, and its rollouts'
 #    scan unrolled 4 and 8, ppo.substep_unroll), and both phases with BiLevelEnv.lean_carry
-# 6. bench.py --no-raw under XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL (bench_cmdbuf: the
-#    loops as CUDA-graph conditional nodes, no host round trip per iteration of the substep scan), under
+# 6. bench.py under XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL (bench_cmdbuf, raw rates
+#    included: the loops as CUDA graphs, launched once per loop, not per kernel), then --no-raw under
 #    --xla_gpu_deterministic_ops=true (bench_detops: what reproducibility costs), then under
 #    --xla_gpu_triton_gemm_any=true; GPU flags, so these are skipped without nvidia-smi
 # 7. the PPO phase with the `pd` low level (bench.py --lowlevel pd --no-raw: no MLP in the bi-level step)
@@ -72,8 +72,8 @@ else
   # baseline of the variants
   step bench_variants 130 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw "${unrolls[@]}" --lean-carry \
     "${ppo_variants[@]}" --out "$W/bench_${ENV}_variants" --cache-dir "$EVOCTL_COMPILATION_CACHE"
-  command -v nvidia-smi > /dev/null && step bench_cmdbuf 80 env XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL \
-    "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_cmdbuf"
+  command -v nvidia-smi > /dev/null && step bench_cmdbuf 100 env XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL \
+    "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --out "$W/bench_${ENV}_cmdbuf"  # the raw rates too
   command -v nvidia-smi > /dev/null && step bench_detops 80 env XLA_FLAGS=--xla_gpu_deterministic_ops=true \
     "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_detops"
   command -v nvidia-smi > /dev/null && step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
