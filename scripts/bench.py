@@ -306,7 +306,7 @@ def main() -> None:
         default=[],
         metavar="KEY=VALUE[,KEY=VALUE]",  # scalar values: a list's commas would split it
         help="also time the PPO phase with these ppo.* values (repeatable), e.g. start_pool=false: an A/B "
-        "in one process",
+        "in one process; with lean_carry=true also BiLevelEnv.lean_carry (lean_carry=true,substep_unroll=4)",
     )
     parser.add_argument(
         "--substep-unroll",
@@ -396,8 +396,11 @@ def main() -> None:
     variants = []  # (name, trainer, whether its PGPE phase differs from the plain one's)
     for variant in args.ppo_variant:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
+        lean = bool(overrides.pop("lean_carry", False))  # the bi-level step's, not a ppo.* key
         ppo_cfg = dataclasses.replace(cfg.ppo, **overrides)
-        variants.append((variant, Trainer(dataclasses.replace(cfg, ppo=ppo_cfg)), False))
+        options = (("lean_carry", True),) if lean else ()
+        ppo_trainer = Trainer(dataclasses.replace(cfg, ppo=ppo_cfg), bilevel_options=options)
+        variants.append((variant, ppo_trainer, False))
     for unroll in args.substep_unroll:  # the same config, the bi-level step of both phases unrolled
         # the PPO phase's through its config (ppo.substep_unroll), the PGPE phase's (which training keeps
         # at 1) through the Trainer's bi-level step

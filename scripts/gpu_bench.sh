@@ -20,7 +20,8 @@
 #    XLA_FLAGS=--xla_gpu_deterministic_ops=true (determinism_ops)?
 # 5. A/Bs in one process: the high-level step's substep scan unrolled by each of UNROLLS (default 2: the PGPE
 #    and PPO phases), and the PPO phase with each of PPO_VARIANTS (default: no start pool, and its rollouts'
-#    scan unrolled 4 and 8, ppo.substep_unroll), and both phases with BiLevelEnv.lean_carry
+#    scan unrolled 4 and 8, ppo.substep_unroll; a variant's lean_carry=true adds the lean carry), and both
+#    phases with BiLevelEnv.lean_carry
 # 6. bench.py under XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL (bench_cmdbuf, raw rates
 #    included: the loops as CUDA graphs, launched once per loop, not per kernel), then --no-raw under
 #    --xla_gpu_deterministic_ops=true (bench_detops: what reproducibility costs), then under

@@ -45,8 +45,8 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
         TRAIN_ARGS="budget=smoke",
         DET_ARGS="--batch 8 --steps 20",
         # not the default's (no start pool, unroll 4 and 8): minutes of CPU compile; unroll 2's PPO programs
-        # are the unroll=2 variant's, from the cache
-        PPO_VARIANTS="substep_unroll=2",
+        # are the unroll=2 variant's, lean_carry=true's the lean_carry variant's, from the cache
+        PPO_VARIANTS="substep_unroll=2 lean_carry=true",
         BUDGET_S="900",
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -73,7 +73,7 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
     # variant, beside the plain ones
     table = (out / "bench_reacher1d_variants.md").read_text()
     assert variants["raw_ppo_batch"] is None and variants["pgpe_phase"]["sim_steps_per_s"] > 0  # --no-raw
-    for variant in ("unroll=2", "lean_carry", "substep_unroll=2"):
+    for variant in ("unroll=2", "lean_carry", "substep_unroll=2", "lean_carry=true"):
         assert variants["ppo_variants"][variant]["ppo_phase"]["sim_steps_per_s"] > 0, variant
         assert f"| PPO phase, {variant} | 32 |" in table, table
     # the unroll is the bi-level step's, shared by PGPE: its PGPE phase is timed too (pop 8 x 4 rollouts)
