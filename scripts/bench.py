@@ -21,12 +21,17 @@ import gzip
 import json
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import yaml
 
 from evoctl import checkpoint, sharding
+
+if TYPE_CHECKING:
+    from evoctl.config import TrainConfig
+    from evoctl.train import Trainer
 
 
 def _timed(fn, *args):
@@ -123,6 +128,17 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> tuple[dict, obje
         "hl_steps_with_a_done": float(steps_with_a_done.sum()) / hl_steps,
     }
     return figures, compiled
+
+
+def ab_trainer(plain: Trainer, cfg: TrainConfig, **bilevel_options) -> Trainer:
+    """The Trainer of an A/B variant: `cfg`, with these BiLevelEnv fields (a field of the Trainer, so that it
+    is not equal to the plain one and is not handed the plain one's compiled phases), on the plain Trainer's
+    env and controller objects, so that the env's physics is not traced again for it."""
+    from evoctl.train import Trainer
+
+    variant = Trainer(cfg, bilevel_options=tuple(sorted(bilevel_options.items())))
+    variant.__dict__["bilevel"] = dataclasses.replace(plain.bilevel, **bilevel_options)  # its cached_property
+    return variant
 
 
 def ppo_phase(trainer, state, updates: int, repeats: int) -> dict:
@@ -398,17 +414,23 @@ def main() -> None:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
         lean = bool(overrides.pop("lean_carry", False))  # the bi-level step's, not a ppo.* key
         ppo_cfg = dataclasses.replace(cfg.ppo, **overrides)
-        options = (("lean_carry", True),) if lean else ()
-        ppo_trainer = Trainer(dataclasses.replace(cfg, ppo=ppo_cfg), bilevel_options=options)
-        variants.append((variant, ppo_trainer, False))
+        options = {"lean_carry": True} if lean else {}
+        variants.append(
+            (variant, ab_trainer(trainer, dataclasses.replace(cfg, ppo=ppo_cfg), **options), False)
+        )
     for unroll in args.substep_unroll:  # the same config, the bi-level step of both phases unrolled
         # the PPO phase's through its config (ppo.substep_unroll), the PGPE phase's (which training keeps
         # at 1) through the Trainer's bi-level step
         ppo_cfg = dataclasses.replace(cfg.ppo, substep_unroll=unroll)
-        unrolled = Trainer(dataclasses.replace(cfg, ppo=ppo_cfg), bilevel_options=(("unroll", unroll),))
-        variants.append((f"unroll={unroll}", unrolled, True))
+        variants.append(
+            (
+                f"unroll={unroll}",
+                ab_trainer(trainer, dataclasses.replace(cfg, ppo=ppo_cfg), unroll=unroll),
+                True,
+            )
+        )
     if args.lean_carry:  # both phases' bi-level step (the PPO phase's keeps the config's unroll)
-        variants.append(("lean_carry", Trainer(cfg, bilevel_options=(("lean_carry", True),)), True))
+        variants.append(("lean_carry", ab_trainer(trainer, cfg, lean_carry=True), True))
     for variant, variant_trainer, changes_pgpe in variants:
         variant_state = variant_trainer.init(jax.random.PRNGKey(0))
         result["ppo_variants"][variant] = {
