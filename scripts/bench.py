@@ -225,14 +225,6 @@ def peak_memory_bytes() -> int | None:
     return stats.get("peak_bytes_in_use")
 
 
-def _replace_text(path: Path, text: str) -> None:
-    """path's text replaced whole (a temporary file renamed over it, as checkpoint.write_json does): a kill
-    leaves the last version."""
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text)
-    temporary.replace(path)
-
-
 def write_outputs(result: dict, args: argparse.Namespace) -> list[str]:
     """<out>.json and the table <out>.md of what is measured so far (written again as each variant is
     timed, so a run cut short by a time limit keeps what it had); returns the table's lines."""
@@ -292,7 +284,7 @@ def write_outputs(result: dict, args: argparse.Namespace) -> list[str]:
             lines.append(f"PPO / raw with {variant}: {ratio:.1%}")
     if result["peak_memory_bytes"]:
         lines.append(f"peak device memory: {result['peak_memory_bytes'] / 2**30:.2f} GiB")
-    _replace_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
+    checkpoint.write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
     return lines
 
 
@@ -412,9 +404,9 @@ def main() -> None:
     variants = []  # (name, trainer, whether its PGPE phase differs from the plain one's)
     for variant in args.ppo_variant:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
-        lean = bool(overrides.pop("lean_carry", False))  # the bi-level step's, not a ppo.* key
+        # lean_carry=true: the bi-level step's, not a ppo.* key
+        options = {"lean_carry": True} if overrides.pop("lean_carry", False) else {}
         ppo_cfg = dataclasses.replace(cfg.ppo, **overrides)
-        options = {"lean_carry": True} if lean else {}
         variants.append(
             (variant, ab_trainer(trainer, dataclasses.replace(cfg, ppo=ppo_cfg), **options), False)
         )

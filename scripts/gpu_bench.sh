@@ -73,12 +73,14 @@ else
   # baseline of the variants
   step bench_variants 130 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw "${unrolls[@]}" --lean-carry \
     "${ppo_variants[@]}" --out "$W/bench_${ENV}_variants" --cache-dir "$EVOCTL_COMPILATION_CACHE"
-  command -v nvidia-smi > /dev/null && step bench_cmdbuf 100 env XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL \
-    "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --out "$W/bench_${ENV}_cmdbuf"  # the raw rates too
-  command -v nvidia-smi > /dev/null && step bench_detops 80 env XLA_FLAGS=--xla_gpu_deterministic_ops=true \
-    "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_detops"
-  command -v nvidia-smi > /dev/null && step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
-    "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
+  if command -v nvidia-smi > /dev/null; then  # GPU flags
+    step bench_cmdbuf 100 env XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL \
+      "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --out "$W/bench_${ENV}_cmdbuf"  # the raw rates too
+    step bench_detops 80 env XLA_FLAGS=--xla_gpu_deterministic_ops=true \
+      "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_detops"
+    step bench_triton 80 env XLA_FLAGS=--xla_gpu_triton_gemm_any=true \
+      "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --no-raw --out "$W/bench_${ENV}_triton"
+  fi
   step bench_pd 60 "$PY" scripts/bench.py "${bench_args[@]}" --env "$ENV" --lowlevel pd --no-raw --out "$W/bench_${ENV}_pd"
   step train_warm 60 "${train[@]}" seed=1 hydra.run.dir="$W/runs/$ENV-mlp-seed1"
 fi

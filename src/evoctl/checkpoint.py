@@ -299,11 +299,16 @@ def _strict(value: Any) -> Any:
     return value
 
 
-def write_json(path: Path, data: dict) -> None:
-    """Atomic JSON write (temp file + rename), strict: a NaN or infinity is written as null."""
+def write_text(path: Path, text: str) -> None:
+    """Atomic text write (temp file + rename): a kill leaves the last complete version."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_strict(data), indent=2, sort_keys=True, default=str, allow_nan=False))
+    tmp.write_text(text)
     tmp.replace(path)
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Atomic JSON write (`write_text`), strict: a NaN or infinity is written as null."""
+    write_text(path, json.dumps(_strict(data), indent=2, sort_keys=True, default=str, allow_nan=False))
 
 
 def write_csv(path: Path, frame) -> None:
