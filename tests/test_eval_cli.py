@@ -16,7 +16,7 @@ from evoctl_cli import run_evoctl
 from evoctl import checkpoint, evaluate, scores
 from evoctl.config import AnnealConfig, BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig
 from evoctl.envs import make_env, make_options
-from evoctl.episode_cache import EpisodeCache, cache_key
+from evoctl.episode_cache import EpisodeCache, cache_key, environment_fingerprint
 from evoctl.eval_args import UsageError, find_runs, parse_args
 from evoctl.evaluate import (
     RANDOM_TORQUE_STREAM,
@@ -417,15 +417,16 @@ def test_a_cache_key_changes_with_the_checkpoints_files_and_the_xla_flags(tmp_pa
     step_dir.mkdir(parents=True)
     (step_dir / "state").write_bytes(b"1234")
     monkeypatch.delenv("XLA_FLAGS", raising=False)
-    key = cache_key(tmp_path / "run", 2, 8, 0)
+    key, environment = cache_key(tmp_path / "run", 2, 8, 0), environment_fingerprint()
     assert cache_key(tmp_path / "run", 2, 8, 0) == key
     assert len({key, cache_key(tmp_path / "run", 2, 16, 0), cache_key(tmp_path / "run", 2, 8, 1)}) == 3
     monkeypatch.setenv("EVOCTL_COMPILATION_CACHE", str(tmp_path / "elsewhere"))  # changes no number
     monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # nor does a memory setting
     monkeypatch.delenv("JAX_PLATFORMS", raising=False)  # nor naming the platform: the key has the devices
-    assert cache_key(tmp_path / "run", 2, 8, 0) == key
+    assert cache_key(tmp_path / "run", 2, 8, 0) == key and environment_fingerprint() == environment
     monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")  # may change a GPU's
     assert cache_key(tmp_path / "run", 2, 8, 0) != key
+    assert environment_fingerprint() != environment  # random_reference.csv's key: J_random is computed anew
     monkeypatch.delenv("XLA_FLAGS")
     (step_dir / "state").write_bytes(b"12345")
     assert cache_key(tmp_path / "run", 2, 8, 0) != key
@@ -664,6 +665,9 @@ def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
     assert method_name(cfg("mlp", schedule="none")) == "mlp[none]"
     assert method_name(cfg("mlp_joint", schedule="cosine")) == "mlp_joint[cosine]"
     assert method_name(cfg("mlp", schedule="fixed", value=0.25)) == "mlp[fixed=0.25]"
+    # the name is what tells two fixed values apart: not merged by rounding to 6 digits
+    assert method_name(cfg("mlp", schedule="fixed", value=0.5000001)) == "mlp[fixed=0.5000001]"
+    assert method_name(cfg("mlp", schedule="fixed", value=1)) == "mlp[fixed=1]"
     assert method_name(cfg("mlp", schedule="step", steps=3)) == "mlp[step=3]"
     assert method_name(cfg("pd", schedule="none")) == "pd"  # baselines run at alpha = 1 anyway
 

@@ -365,17 +365,22 @@ def test_random_cache_round_trips_and_matches_on_every_key(tmp_path):
     cache = scores.read_random_cache(path)  # missing: empty
     assert cache.empty and tuple(cache.columns) == scores.RANDOM_CACHE_COLUMNS
     options = '{"dampratio": 1.0, "episode_sim_steps": 1000, "kp": 1.0}'
-    cache = scores.add_random(cache, "reacher1d", options, 0, 8, -319.99773025512695)
-    cache = scores.add_random(cache, "reacher1d", options, 1, 8, -300.0)
-    cache = scores.add_random(cache, "reacher1d", options, 0, 8, -319.99773025512695)  # replaces
+    here = "0123456789abcdef"  # episode_cache.environment_fingerprint(): code, packages, devices, settings
+    cache = scores.add_random(cache, "reacher1d", options, 0, 8, here, -319.99773025512695)
+    cache = scores.add_random(cache, "reacher1d", options, 1, 8, here, -300.0)
+    cache = scores.add_random(cache, "reacher1d", options, 0, 8, here, -319.99773025512695)  # replaces
     cache.to_csv(path, index=False)
     cache = scores.read_random_cache(path)
     assert len(cache) == 2
-    assert scores.lookup_random(cache, "reacher1d", options, 0, 8) == -319.99773025512695  # exact
-    assert scores.lookup_random(cache, "reacher1d", options, 1, 8) == -300.0
-    assert scores.lookup_random(cache, "reacher1d", options, 0, 16) is None
-    assert scores.lookup_random(cache, "reacher1d", options.replace("1000", "500"), 0, 8) is None
-    assert scores.lookup_random(cache, "ant", options, 0, 8) is None
+    assert scores.lookup_random(cache, "reacher1d", options, 0, 8, here) == -319.99773025512695  # exact
+    assert scores.lookup_random(cache, "reacher1d", options, 1, 8, here) == -300.0
+    assert scores.lookup_random(cache, "reacher1d", options, 0, 16, here) is None
+    assert scores.lookup_random(cache, "reacher1d", options.replace("1000", "500"), 0, 8, here) is None
+    assert scores.lookup_random(cache, "ant", options, 0, 8, here) is None
+    # computed under other code, packages, devices or XLA flags: not reused
+    assert scores.lookup_random(cache, "reacher1d", options, 0, 8, "fedcba9876543210") is None
+    elsewhere = scores.add_random(cache, "reacher1d", options, 0, 8, "fedcba9876543210", -318.5)
+    assert len(elsewhere) == 3 and scores.lookup_random(elsewhere, "reacher1d", options, 0, 8, here) < -319
     path.write_text("something,else\n1,2\n")
     assert scores.read_random_cache(path).empty  # a foreign file is ignored, then rewritten
     stale = cache.assign(reference="torques-v1")  # an older reference's values are not reused

@@ -2,15 +2,17 @@
 so that a call killed part way (a job's time limit, Ctrl-C), or called again with more runs, rolls out only
 the checkpoints it has not (docs/evaluation.md, "Outputs").
 
-An entry is reused only where everything its numbers depend on is the same: the run directory, the
-checkpoint step and its files (path, size and modification time of each: a run trained again in the same
-directory has other files), episodes and seed, evoctl's own files (a hash of its modules and models, so an
-edited checkout is not taken for the version that wrote the entry), the versions of the packages a run
-records (JAX, MuJoCo, Brax...), the devices and their kind (a GPU's numbers differ from a CPU's in the last
-bits), and the XLA_* and JAX_* settings that can change numbers (XLA_FLAGS may make a GPU's rollouts
-deterministic; not the memory or cache ones). The file is rewritten whole, through a temporary file and a
-rename, after each checkpoint evaluated: a kill leaves the last complete version. Like random_reference.csv
-it is no output: it never blocks a call, and one that does not read is started anew with a warning."""
+An entry is reused only where everything its numbers depend on is the same: the run directory, the checkpoint
+step and its files (path, size and modification time of each: a run trained again in the same directory has
+other files), episodes and seed, evoctl's own files (a hash of its modules and models, so an edited checkout
+is not taken for the version that wrote the entry), the versions of the installed packages (JAX, MuJoCo,
+Brax...: the rollouts run on this process's, whatever a run recorded), the devices and their kind (a GPU's
+numbers differ from a CPU's in the last bits), and the XLA_* and JAX_* settings that can change numbers
+(XLA_FLAGS may make a GPU's rollouts deterministic; not the memory or cache ones). The file is rewritten
+whole, through a temporary file and a rename, after each checkpoint evaluated: a kill leaves the last complete
+version. Like random_reference.csv it is no output: it never blocks a call, and one that does not read is
+started anew with a warning. random_reference.csv's entries carry the same code, packages, devices and
+settings (`environment_fingerprint`)."""
 
 from __future__ import annotations
 
@@ -72,21 +74,35 @@ def cache_key(run_dir: Path, step: int, episodes: int, seed: int) -> str:
             stat = path.stat()
             files.append((str(path.relative_to(step_dir)), stat.st_size, stat.st_mtime_ns))
     files.sort()
-    environment = environment_info()
-    settings = {k: v for k, v in environment["environment"].items() if k not in NUMBER_NEUTRAL_SETTINGS}
     fields = {
         "run_dir": str(run_dir.resolve()),
         "step": step,
         "files": files,
         "episodes": episodes,
         "seed": seed,
+        **environment_fields(),
+    }
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def environment_fields() -> dict:
+    """What any rollout's numbers depend on besides its own inputs: evoctl's code, the installed packages,
+    the devices and their kind, and the settings that can change numbers."""
+    environment = environment_info()
+    settings = {k: v for k, v in environment["environment"].items() if k not in NUMBER_NEUTRAL_SETTINGS}
+    return {
         "code": code_fingerprint(),
         "packages": environment["packages"],
         "devices": environment["devices"],
         "device_kind": environment["device_kind"],
         "settings": settings,  # XLA_FLAGS (--xla_gpu_deterministic_ops), JAX_ENABLE_X64...
     }
-    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def environment_fingerprint() -> str:
+    """A short hash of `environment_fields()`: random_reference.csv's `environment` column, so that a
+    J_random computed under other code, packages, devices or settings is not reused."""
+    return hashlib.sha256(json.dumps(environment_fields(), sort_keys=True).encode()).hexdigest()[:16]
 
 
 class EpisodeCache:

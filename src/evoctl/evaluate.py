@@ -43,7 +43,7 @@ from evoctl.config import (
 )
 from evoctl.envs import EvoEnv, make_env, make_options
 from evoctl.envs.bilevel import freeze_after_end
-from evoctl.episode_cache import EpisodeCache
+from evoctl.episode_cache import EpisodeCache, environment_fingerprint
 from evoctl.eval_args import LOG_FILE, OUTPUT_FILES, RANDOM_CACHE_FILE, EvalArgs, prepare
 from evoctl.plots import plot_scores, plot_training_curves
 from evoctl.train import Trainer, TrainState, environment_info, load_saved_config, restore_train_state
@@ -57,11 +57,15 @@ class RunError(Exception):
 
 def method_name(cfg: TrainConfig) -> str:
     """The low level's name; an EvoControl variant with a non-linear anneal adds it: `mlp[none]`,
-    `mlp[fixed=0.5]`, `mlp[step=4]`. The baselines run at alpha = 1 whatever the schedule: left out."""
+    `mlp[fixed=0.5]`, `mlp[step=4]`. The baselines run at alpha = 1 whatever the schedule: left out. The
+    name is all that tells anneals apart (`_training_keys` leaves them out), so a fixed value is written in
+    full where 6 digits would merge two: `mlp[fixed=0.5000001]`."""
     name, anneal = cfg.lowlevel.name, cfg.anneal
     if not scores.is_evocontrol(name) or anneal.schedule == "linear":
         return name
-    detail = {"fixed": f"={anneal.value:g}", "step": f"={anneal.steps}"}.get(anneal.schedule, "")
+    value = f"{anneal.value:g}"
+    value = value if float(value) == anneal.value else repr(float(anneal.value))
+    detail = {"fixed": f"={value}", "step": f"={anneal.steps}"}.get(anneal.schedule, "")
     return f"{name}[{anneal.schedule}{detail}]"
 
 
@@ -335,15 +339,16 @@ def compute_random_return(env_cfg: EnvConfig, seed: int, episodes: int) -> tuple
 
 
 def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) -> dict[str, float]:
-    """J_random per env row (`env_label`), from out/random_reference.csv where env, options, seed and
-    episodes match, else computed and added to it."""
+    """J_random per env row (`env_label`), from out/random_reference.csv where env, options, seed, episodes
+    and environment (this process's code, packages, devices and settings) match, else computed and added."""
     path = args.out / RANDOM_CACHE_FILE
     cache = scores.read_random_cache(path)
+    environment = environment_fingerprint()
     references = {}
     task = progress.add_task("random reference", total=len(env_cfgs), status="")
     for name, env_cfg in sorted(env_cfgs.items()):
         options = env_options(env_cfg)
-        cached = scores.lookup_random(cache, env_cfg.name, options, args.seed, args.episodes)
+        cached = scores.lookup_random(cache, env_cfg.name, options, args.seed, args.episodes, environment)
         if cached is not None:
             references[name] = cached
             log.info("random reference %s: J_random = %.4f (cached in %s)", name, cached, path)
@@ -355,7 +360,7 @@ def random_references(env_cfgs: dict[str, EnvConfig], args: EvalArgs, progress) 
                     "random reference %s: %d of %d episodes went NaN, left out", name, bad, args.episodes
                 )
             cache = scores.add_random(
-                cache, env_cfg.name, options, args.seed, args.episodes, references[name]
+                cache, env_cfg.name, options, args.seed, args.episodes, environment, references[name]
             )
             try:
                 checkpoint.write_csv(path, cache)  # atomic: a kill never leaves a J_random cut short

@@ -2,9 +2,10 @@
 
 `R = 100 * (J - J_random) / (J_best - J_random)`: 0 is a uniformly random torque at every simulator step,
 100 the best non-EvoControl method evaluated on that environment. Reported: the mean over all rollouts of all
-seeds with a 95% confidence interval, `mean ± t * std / sqrt(n)` over the n pooled per-episode values with
-Student's t at n - 1 degrees of freedom (1.966 at the paper's n = 384, where the normal's 1.960 is as good;
-2.36 at 8 episodes of one seed, where the normal would understate the interval by 17%) [ours]. R is
+seeds with a 95% confidence interval whose standard error clusters the rollouts by their evaluation episode
+(every seed meets the same start states; `compute_pooled_ci`), with Student's t at G - 1 degrees of freedom
+over the G episodes (with one seed, `mean ± t * std / sqrt(n)` over its n episodes: 2.36 at 8 episodes,
+where the normal would understate the interval by 17%) [ours]. R is
 affine in J, so the score's mean and CI are the return's mapped through it: the best baseline then scores
 exactly 100 and the random reference exactly 0, with no rounding in between.
 
@@ -71,7 +72,7 @@ CURVE_COLUMNS = (
 )
 # One row per env; the columns summary.csv also has, so an earlier summary.csv is a valid `reference=`.
 REFERENCE_COLUMNS = ("env", "random_return", "best_baseline_return")
-RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "reference", "mean_return")
+RANDOM_CACHE_COLUMNS = ("env", "env_options", "seed", "episodes", "environment", "reference", "mean_return")
 # Which random reference a cached J_random came from; rows of another are recomputed. "torques-v2": the
 # torques drawn from their own key stream (evaluate.RANDOM_TORQUE_STREAM), no longer from bits the start
 # state's noise also used.
@@ -381,7 +382,7 @@ def read_random_cache(path: Path) -> pd.DataFrame:
     if not Path(path).is_file():
         return empty
     try:
-        table = pd.read_csv(path, dtype={"env": str, "env_options": str})
+        table = pd.read_csv(path, dtype={"env": str, "env_options": str, "environment": str})
     except (OSError, ValueError):
         return empty
     if list(table.columns) != list(RANDOM_CACHE_COLUMNS):
@@ -389,26 +390,39 @@ def read_random_cache(path: Path) -> pd.DataFrame:
     return table[table["reference"] == RANDOM_REFERENCE].reset_index(drop=True)
 
 
-def lookup_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int) -> float | None:
-    """The cached J_random of exactly this env, env options, seed and episode count, else None."""
-    hit = cache[
+def _random_key(cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int, environment: str):
+    """The rows of the random-reference cache with exactly this key."""
+    return (
         (cache["env"] == env)
         & (cache["env_options"] == env_options)
         & (cache["seed"] == seed)
         & (cache["episodes"] == episodes)
-    ]
+        & (cache["environment"] == environment)
+    )
+
+
+def lookup_random(
+    cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int, environment: str
+) -> float | None:
+    """The cached J_random of exactly this env, env options, seed, episode count and environment (a hash of
+    the code, packages, devices and settings it was computed under: `episode_cache.environment_fingerprint`),
+    else None."""
+    hit = cache[_random_key(cache, env, env_options, seed, episodes, environment)]
     return None if hit.empty else float(hit["mean_return"].iloc[-1])
 
 
-def add_random(cache: pd.DataFrame, env: str, env_options: str, seed: int, episodes: int, mean_return: float):
+def add_random(
+    cache: pd.DataFrame,
+    env: str,
+    env_options: str,
+    seed: int,
+    episodes: int,
+    environment: str,
+    mean_return: float,
+) -> pd.DataFrame:
     """The cache with this entry added (replacing one with the same key)."""
-    keep = ~(
-        (cache["env"] == env)
-        & (cache["env_options"] == env_options)
-        & (cache["seed"] == seed)
-        & (cache["episodes"] == episodes)
-    )
-    values = [env, env_options, seed, episodes, RANDOM_REFERENCE, mean_return]
+    keep = ~_random_key(cache, env, env_options, seed, episodes, environment)
+    values = [env, env_options, seed, episodes, environment, RANDOM_REFERENCE, mean_return]
     row = pd.DataFrame([values], columns=list(RANDOM_CACHE_COLUMNS))
     parts = [part for part in (cache[keep], row) if not part.empty]
     return pd.concat(parts, ignore_index=True).sort_values(["env", "env_options", "seed", "episodes"])
