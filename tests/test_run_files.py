@@ -7,6 +7,7 @@ import logging
 import math
 
 import numpy as np
+import pytest
 
 from evoctl import checkpoint
 from evoctl.train import METRIC_COLUMNS, MetricsLog
@@ -70,6 +71,25 @@ def test_a_resumed_metrics_csv_of_an_older_evoctl_keeps_its_rows_under_todays_co
         ("0", "10", ""),
         ("1", "20", "1"),
     ]
+
+
+@pytest.mark.parametrize("cut", ["pp", "ppo,1", "ppo,12,"])
+def test_a_metrics_row_cut_short_by_a_kill_is_dropped_on_resume(tmp_path, cut):
+    """A SIGKILL while a chunk's rows were appended can leave the last line cut anywhere: the resume drops it
+    (it is of a section being redone; `ppo,1` of section 12's row is no row of section 1), keeps the others,
+    and rewrites the file whole through a temporary one."""
+    row = lambda section: {c: "" for c in METRIC_COLUMNS} | {"phase": "ppo", "section": str(section)}
+    path = tmp_path / "metrics.csv"
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, METRIC_COLUMNS)
+        writer.writeheader()
+        writer.writerows([row(k) for k in range(12)])
+    path.write_text(path.read_text() + cut)
+    MetricsLog(tmp_path, keep_sections_below=12).close()
+    with path.open() as f:
+        assert [r["section"] for r in csv.DictReader(f)] == [str(k) for k in range(12)]
+    assert path.read_text().endswith("\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv", "tb"]  # no temporary file left
 
 
 def test_versions_json_records_the_commit_the_process_started_with(monkeypatch):

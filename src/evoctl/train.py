@@ -17,6 +17,7 @@ import dataclasses
 import fcntl
 import functools
 import importlib.metadata
+import io
 import json
 import logging
 import math
@@ -306,12 +307,13 @@ class MetricsLog:
             return
         rows = []
         if self.path.exists():  # a resumed run: drop rows of sections that will be redone
-            with self.path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["section"]) < keep_sections_below]
-        with self.path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, METRIC_COLUMNS)
-            writer.writeheader()
-            writer.writerows(rows)
+            rows = _kept_metric_rows(self.path.read_text(), keep_sections_below)
+        text = io.StringIO()
+        writer = csv.DictWriter(text, METRIC_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+        # atomic: a stop during the rewrite leaves the rows of the sections checkpointed before it
+        checkpoint.write_text(self.path, text.getvalue())
         from tensorboardX import SummaryWriter
 
         # purge_step: TensorBoard drops the earlier event files' points at steps >= it (a resumed run's redone
@@ -334,6 +336,22 @@ class MetricsLog:
         if self.enabled:
             self.enabled = False
             self.tb.close()
+
+
+def _kept_metric_rows(text: str, keep_sections_below: int) -> list[dict]:
+    """The rows of metrics.csv's `text` that a resume from section `keep_sections_below` keeps: those of the
+    sections before it. A kill while a chunk's rows were appended can leave the last line cut short (no
+    newline at its end, or fields missing): it is of a section being redone, and dropped with any row that
+    does not read."""
+    complete = text[: text.rfind("\n") + 1]
+    rows = []
+    for row in csv.DictReader(io.StringIO(complete)):
+        section = row.get("section")
+        if None in row.values() or None in row or not (section or "").isdigit():
+            continue
+        if int(section) < keep_sections_below:
+            rows.append(row)
+    return rows
 
 
 def _rows(metrics: dict, base: dict, per_row: dict[str, np.ndarray]) -> list[dict]:
@@ -961,6 +979,12 @@ def _train_in(
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     latest = checkpoint.latest_step(run_dir)
+    if cfg.resume == AUTO_RESUME and latest is None and (run_dir / checkpoint.SUMMARY_FILE).is_file():
+        raise SystemExit(  # as resume=<dir> refuses it (rundir.check_restartable), before anything is written
+            f"evoctl train: {run_dir} holds a run that finished ({checkpoint.SUMMARY_FILE}) but whose "
+            "checkpoints are gone: resume=auto has nothing to resume from, and training it again there would "
+            "overwrite its results; move it aside, or train in another directory"
+        )
     start, meta = 0, None  # meta: that of the checkpoint resumed from, read before the run writes anything
     # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
     resuming = bool(cfg.resume) and (cfg.resume != AUTO_RESUME or latest is not None)
@@ -992,9 +1016,14 @@ def _train_in(
             f"evoctl train: {f'cannot resume {run_dir} here' if resuming else 'invalid config'}: {err}"
         ) from None
     if primary:
-        if not resuming:
-            OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
-        record_environment(run_dir)
+        # a stop between config.yaml and versions.json would leave a folder that `resume=` takes for no run
+        with stop.deferred():
+            if not resuming:
+                OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
+            record_environment(run_dir)
+            if resuming:  # to train again: a summary there is of an end this run no longer has (its final
+                # checkpoint moved aside); kept, a stop before the new end would pass the run for complete
+                (run_dir / checkpoint.SUMMARY_FILE).unlink(missing_ok=True)
         if on_locked is not None:  # every refusal is behind: the run is this job's
             on_locked(run_dir)
 
