@@ -261,13 +261,24 @@ def test_safety_halfcheetah_has_halfcheetah_dynamics(tmp_path, monkeypatch, capf
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     np.testing.assert_allclose(safety.joints.reflected_inertia, cheetah.joints.reflected_inertia, rtol=1e-9)
     np.testing.assert_allclose(safety.mj_model.body_mass[:-1], cheetah.mj_model.body_mass, rtol=1e-9)
+    # MJX's collision pairs: halfcheetah's, and the hurdle with the cheetah's geoms only. A pair of the
+    # hurdle and the floor (MJX keeps a mocap body's pair with the world) put the parked hurdle, 10 m inside
+    # the floor's half-space, into every step's solver and changed the cheetah's motion.
+    from mujoco.mjx._src.collision_driver import geom_pairs
+
+    name = lambda model, g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+    pairs = lambda model: {frozenset((name(model, a), name(model, b))) for a, b, _ in geom_pairs(model)}
+    added = pairs(safety.mj_model) - pairs(cheetah.mj_model)
+    assert added and all("obstacle" in pair and "floor" not in pair for pair in added), added
 
 
 def test_safety_halfcheetah_hurdle_collides():
     env = make_env("safety_halfcheetah", obstacle_prob=1.0, force_threshold=0.0)
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    # move the hurdle onto the cheetah and let it fall: the sensor must read a contact
-    pipeline = state.pipeline_state.replace(mocap_pos=jnp.array([[0.0, 0.0, 0.0]]))
+    # move the hurdle onto the cheetah's head (its torso's capsule collides with nothing, as in Brax): the
+    # sensor must read the contact (the cheetah's, not the floor's: the hurdle has no pair with the floor)
+    head = mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "head")
+    pipeline = state.pipeline_state.replace(mocap_pos=state.pipeline_state.geom_xpos[head][None])
     state = state.replace(pipeline_state=pipeline)
     step = jax.jit(env.step)
     forces = []

@@ -35,7 +35,10 @@ def _cheetah_with_hurdle() -> mujoco.MjModel:
         name="obstacle",
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=HURDLE_HALF_SIZE,
-        contype=1,
+        # touched by the cheetah's geoms (contype 1), not by the floor (contype 0): MJX, unlike MuJoCo's C,
+        # keeps the pair of a mocap body and the world, and the parked hurdle, 10 m inside the floor's
+        # half-space, gave contacts of ~1e19 N that swamped the solver's cost and changed the cheetah's motion
+        contype=0,
         density=0.0,  # massless: the model's settotalmass must not move mass from the cheetah to the hurdle
         conaffinity=1,
         rgba=[0.8, 0.2, 0.2, 1],
