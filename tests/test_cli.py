@@ -116,6 +116,7 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
         "seed=-1",
         "pgpe.optimizer=lion",
         "ppo.substep_unroll=0",
+        "pgpe.stdev_max_change=1",  # a new run's rule (config.check_new_run)
     ]
     for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
         args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]
@@ -132,6 +133,19 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     swept = evoctl("train", "-m", "ppo.learning_rate=-1,1e-3", cwd=tmp_path)
     assert swept.returncode == 1 and "invalid config" in swept.stderr
     assert not (tmp_path / "multirun").exists()
+    # a sweep whose later job is bad: refused before its first trains (Hydra would end the sweep there)
+    for sweep, message in [
+        (["ppo.learning_rate=1e-3,-1"], "(the sweep's job budget=smoke ppo.learning_rate=-1): "),
+        (
+            ["lowlevel=mlp,pd", "lowlevel.hidden_sizes=[128,128]", "seed=0,1"],
+            "(the sweep's job budget=smoke lowlevel=pd lowlevel.hidden_sizes=[128,128] seed=0): "
+            "lowlevel.hidden_sizes: lowlevel=pd has no such option",
+        ),
+        (["devices=1,2"], "devices=1,2: a sweep over devices would put its jobs in one directory"),
+    ]:
+        result = evoctl("train", "-m", "budget=smoke", *sweep, cwd=tmp_path)
+        assert result.returncode == 1 and message in result.stderr, (sweep, result.stderr[-2000:])
+        assert "Traceback" not in result.stderr and not (tmp_path / "multirun").exists()
 
 
 def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path):

@@ -52,13 +52,13 @@ def _train(argv: list[str]) -> None:
     _check_output_dirs(argv)
     register_schemas()  # before the compositions of --cfg job's checks
     argv = _resume_overrides(argv)
-    _check_printed_config(argv)
+    _check_composed_configs(argv)
 
     @hydra.main(config_path=config_dir(), config_name="config", version_base="1.3")
     def train_app(cfg):
         from hydra.core.hydra_config import HydraConfig
 
-        from evoctl.config import AUTO_RESUME, to_train_config
+        from evoctl.config import AUTO_RESUME, check_new_run, to_train_config
 
         # "Unable to initialize backend 'tpu'" at INFO on every machine without one, before any refusal
         logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
@@ -72,15 +72,19 @@ def _train(argv: list[str]) -> None:
                     make_mesh(cfg.devices)
                 raise
             from evoctl.rundir import CONFIG_FILE
+
+            # resume=auto in a directory without a run is a fresh run
+            new_run = train_cfg.resume is None or (
+                train_cfg.resume == AUTO_RESUME
+                and not (Path(HydraConfig.get().runtime.output_dir) / CONFIG_FILE).is_file()
+            )
+            if new_run:
+                check_new_run(train_cfg)  # before JAX loads
             from evoctl.sharding import make_mesh, make_train_mesh
 
             # more devices than this machine has, or batches its devices do not split: say so before any work.
-            # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices);
-            # resume=auto in a directory without a run is a fresh run
-            if train_cfg.resume is None or (
-                train_cfg.resume == AUTO_RESUME
-                and not (Path(HydraConfig.get().runtime.output_dir) / CONFIG_FILE).is_file()
-            ):
+            # A resume's batches are checked in train.py: the saved run's (a complete one needs no devices)
+            if new_run:
                 make_train_mesh(train_cfg)
             else:
                 make_mesh(train_cfg.devices)
@@ -411,40 +415,91 @@ def _with_overrides(argv: list[str], drop: tuple[str, ...], new: list[str]) -> l
 _COMPOSED_ELSEWHERE = ("hydra.searchpath", "hydra.job.env_set", "hydra.mode")
 
 
-def _check_printed_config(argv: list[str]) -> None:
-    """`--cfg job` prints the composed config without calling the job, so evoctl's own checks of its values
-    (ranges, one of, finite) would not run: they run here on the same composition, and a config training
-    would refuse is refused with its reason rather than printed. What depends on the machine that trains (the
-    device count, the batches' split over them) is left to it. Left to Hydra: `--cfg hydra` and `all`,
-    sweeps, `resume=` (its saved config: `_resume_overrides`), another config file, search path or
-    environment, and what does not compose or resolve."""
+def _check_composed_configs(argv: list[str]) -> None:
+    """`--cfg job` prints the composed config without calling the job, and a sweep (`-m`) calls each job in
+    turn, so evoctl's own checks of a config's values (ranges, one of, finite, batch splits, a new run's
+    rules) would run for a printed config never, and for a sweep's later jobs only after the earlier ones had
+    trained (and a refused job ends the sweep). They run here, before JAX loads, on the same composition: the
+    config, or each job's, and a config training would refuse is refused with its reason (and, in a sweep, the
+    job's overrides) rather than printed or launched. A sweep over `devices` is refused: the count is left
+    out of a job's directory name (a resume on another machine finds its run), so its jobs would share one.
+    What depends on the machine that trains (the device count, the batches' split over it) is left to it.
+    Left to Hydra: `--cfg hydra` and `all`, `resume=<dir>` (its saved config: `_resume_overrides`), another
+    config file, search path or environment, a sweep Hydra's basic sweeper does not list, and what does not
+    compose or resolve."""
     args = _hydra_args(argv)
     if (
         args is None
-        or args.cfg != "job"
-        or args.multirun
+        or (args.cfg != "job" if not args.multirun else args.cfg is not None)
         or args.config_path
         or args.config_name
         or args.config_dir
-        or any(o.lstrip("+~").startswith((*_COMPOSED_ELSEWHERE, "resume=")) for o in args.overrides)
+        or any(o.lstrip("+~").startswith(_COMPOSED_ELSEWHERE) for o in args.overrides)
     ):
+        return
+    resume = [o for o in args.overrides if o.lstrip("+~").startswith("resume=")]
+    if resume and (not args.multirun or any(_override_value(o) != "auto" for o in resume)):
         return
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from evoctl.config import to_train_config
+    from evoctl.config import check_new_run, to_train_config
 
     overrides = [o for o in args.overrides if not o.lstrip("+~").startswith("hydra")]
-    try:
-        with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=overrides)
-        values = OmegaConf.to_container(cfg, resolve=True)
-    except Exception:  # Hydra's to report, as it would without this check
+    jobs = _sweep_jobs(overrides) if args.multirun else [overrides]
+    if jobs is None:
         return
     try:
-        to_train_config(values)
-    except ValueError as err:
-        raise SystemExit(f"evoctl train: invalid config: {err}") from None
+        with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+            for job in jobs:
+                try:
+                    composed = compose(config_name="config", overrides=job)
+                    values = OmegaConf.to_container(composed, resolve=True)
+                except Exception:  # Hydra's to report, as it would without this check
+                    continue
+                try:
+                    train_cfg = to_train_config(values)
+                    if train_cfg.resume is None:  # resume=auto: the job knows whether its run is new
+                        check_new_run(train_cfg)
+                except ValueError as err:
+                    which = f" (the sweep's job {' '.join(job)})" if args.multirun else ""
+                    raise SystemExit(f"evoctl train: invalid config{which}: {err}") from None
+    except SystemExit:
+        raise
+    except Exception:  # Hydra's to report
+        return
+
+
+def _sweep_jobs(overrides: list[str]) -> list[list[str]] | None:
+    """Each job's overrides, as Hydra's basic sweeper will list them, with a sweep of `seed` cut to its first
+    value (a seed makes no config invalid: `_check_value_types` checks each); None for a sweep it cannot
+    list (an interval). A sweep over `devices` is refused (`_check_composed_configs`)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except Exception:
+        return None
+    for override in parsed:
+        if override.key_or_group == "devices" and override.is_sweep_override():
+            if len(list(override.sweep_iterator())) > 1:
+                raise SystemExit(
+                    f"evoctl train: {override.input_line}: a sweep over devices would put its jobs in one "
+                    "directory (the count is left out of a job's directory name, so that a resume on another "
+                    "machine finds its run); run one sweep per count, each with its own hydra.sweep.dir"
+                )
+    try:
+        jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    except Exception:
+        return None
+    first_seed, kept = {}, []
+    for job in jobs:
+        seed = next((o for o in job if o.lstrip("+").startswith("seed=")), None)
+        rest = tuple(o for o in job if o is not seed)
+        if first_seed.setdefault(rest, seed) == seed:
+            kept.append(job)
+    return kept
 
 
 def _check_output_dirs(argv: list[str]) -> None:

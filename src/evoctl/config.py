@@ -269,6 +269,17 @@ def group_keys() -> dict[str, list[str]]:
     }
 
 
+def check_new_run(cfg: TrainConfig) -> None:
+    """Raises ValueError for what a new run is refused that a saved one is not (it resumes and evaluates as
+    it ran): values found to break training after runs had been saved with them. No JAX: the command line's
+    checks run it before JAX loads, for each job of a sweep."""
+    if cfg.pgpe.stdev_max_change >= 1:  # a stdev may shrink by this fraction a generation
+        raise ValueError(
+            f"pgpe.stdev_max_change={cfg.pgpe.stdev_max_change!r}: must be < 1 for a new run (at 1 a stdev "
+            "can reach 0 in one generation, and PGPE stop searching)"
+        )
+
+
 def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
     """DictConfig (or a plain dict, e.g. a checkpoint's) -> validated frozen TrainConfig."""
     typed = isinstance(cfg, DictConfig)  # Hydra's composition typed it by the schema

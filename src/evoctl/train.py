@@ -45,6 +45,7 @@ from evoctl.algos.ppo import PPO, PPOState
 from evoctl.config import (
     AUTO_RESUME,
     TrainConfig,
+    check_new_run,
     flat_keys,
     keys_added_since,
     to_dict,
@@ -739,16 +740,6 @@ def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
     return meta
 
 
-def check_new_run(cfg: TrainConfig) -> None:
-    """What a new run is refused for that a saved one is not (it resumes and evaluates as it ran): values
-    found to break training after runs had been saved with them."""
-    if cfg.pgpe.stdev_max_change >= 1:  # a stdev may shrink by this fraction a generation
-        raise SystemExit(
-            f"evoctl train: invalid config: pgpe.stdev_max_change={cfg.pgpe.stdev_max_change!r}: must be < 1 "
-            "for a new run (at 1 a stdev can reach 0 in one generation, and PGPE stop searching)"
-        )
-
-
 def _config_differences(
     cfg: TrainConfig, other: TrainConfig, label: str, skip: set[str] = frozenset()
 ) -> list[str]:
@@ -1008,7 +999,10 @@ def _train_in(
             "hydra.sweep.dir or hydra.sweep.subdir)"
         )
     if not resuming:
-        check_new_run(cfg)
+        try:
+            check_new_run(cfg)
+        except ValueError as err:
+            raise SystemExit(f"evoctl train: invalid config: {err}") from None
     try:
         sharding.make_train_mesh(cfg)  # its batch sizes on this machine's devices, before it writes a file
     except ValueError as err:

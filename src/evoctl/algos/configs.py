@@ -125,7 +125,7 @@ class PGPEConfig:
             "center_lr",
             "stdev_lr",
             "init_stdev",
-            "stdev_max_change",  # < 1 too, for a new run: `train.check_new_run`
+            "stdev_max_change",  # < 1 too, for a new run: `config.check_new_run`
             "adam_epsilon",
             "clipup_max_speed",
             "center_lr_decay_coef",  # the rate is center_lr * coef**k: a negative one flips its sign
