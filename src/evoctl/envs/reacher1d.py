@@ -3,7 +3,9 @@
 reacher1d: the goal angle is drawn per episode, uniform in [-pi, pi); the start angle is uniform in
 [-0.1, 0.1], its velocity in [-0.005, 0.005]. Reward per simulator step: minus the fingertip's distance to
 the goal point (m).
-Observation [7]: cos q, sin q, qdot, cos goal, sin goal, fingertip - goal (x, y).
+Observation [7]: cos q, sin q, qdot, cos goal, sin goal, fingertip - goal (x, y). The fingertip is MJX's
+`site_xpos`, which a step computes before it integrates (as the Brax tasks' `x` is): it is where the tip was
+at the step's start, so fingertip - goal and the reward lag q and qdot by one simulator step (2 ms).
 
 safety_reacher (the paper's "Safety Critical Reacher"): goal fixed at q = pi/2, start at q = 0. In
 `obstacle_prob` of the episodes an obstacle stands at a random angle between start and goal; a touch sensor on
