@@ -464,9 +464,7 @@ def _check_composed_configs(argv: list[str]) -> None:
                 except ValueError as err:
                     which = f" (the sweep's job {' '.join(job)})" if args.multirun else ""
                     raise SystemExit(f"evoctl train: invalid config{which}: {err}") from None
-    except SystemExit:
-        raise
-    except Exception:  # Hydra's to report
+    except Exception:  # Hydra's to report (a refusal above is a SystemExit, no Exception)
         return
 
 
@@ -493,11 +491,11 @@ def _sweep_jobs(overrides: list[str]) -> list[list[str]] | None:
         jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
     except Exception:
         return None
-    first_seed, kept = {}, []
-    for job in jobs:
-        seed = next((o for o in job if o.lstrip("+").startswith("seed=")), None)
-        rest = tuple(o for o in job if o is not seed)
-        if first_seed.setdefault(rest, seed) == seed:
+    seen, kept = set(), []
+    for job in jobs:  # the first job of each set of overrides other than the seed
+        rest = tuple(o for o in job if not o.lstrip("+").startswith("seed="))
+        if rest not in seen:
+            seen.add(rest)
             kept.append(job)
     return kept
 
