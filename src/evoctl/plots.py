@@ -24,8 +24,9 @@ def _figure(figsize: tuple[float, float], grid: tuple[int, int] | None = None):
     return fig, fig.subplots(*grid, squeeze=False).ravel() if grid else fig.subplots()
 
 
-def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
-    """curves.png: PPO episode return and PGPE fitness against simulator steps, from a run's metrics.csv."""
+def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str, episode_sim_steps: int) -> None:
+    """curves.png: PPO episode return and PGPE fitness against simulator steps, from a run's metrics.csv;
+    episode_sim_steps: the length of the env's episodes, which both are returns of."""
     metrics = pd.read_csv(metrics_csv)
     ppo = metrics[(metrics["phase"] == "ppo") & metrics["train/return"].notna()]
     pgpe = metrics[metrics["phase"] == "pgpe"]
@@ -34,8 +35,8 @@ def plot_learning_curves(metrics_csv: Path, out_png: Path, title: str) -> None:
     if len(pgpe):
         ax.plot(pgpe["sim_steps"], pgpe["train/pgpe/mean_fitness"], "x", label="PGPE: mean fitness")
         ax.plot(pgpe["sim_steps"], pgpe["train/pgpe/max_fitness"], "^", ms=3, label="PGPE: best fitness")
-    ax.set_xlabel("simulator steps (PPO + PGPE)")
-    ax.set_ylabel("return per 1000-step episode")
+    ax.set_xlabel("simulator steps (PPO + PGPE)" if len(pgpe) else "simulator steps (PPO)")
+    ax.set_ylabel(f"return per {episode_sim_steps}-step episode")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -121,7 +122,7 @@ def plot_scores(summary: pd.DataFrame, path: Path, fixed_references: bool = Fals
     ax.axhline(0.0, color="black", linewidth=0.8)
     ax.axhline(100.0, color="gray", linewidth=0.8, linestyle="--")
     ax.set_xlim(-0.5, len(envs) - 0.5)  # NaN bars and text do not size the axis: every env's slot shown
-    tilt = len(envs) > 4
+    tilt = len(envs) > 4 or max(map(len, envs)) > 14  # long env variant names: reacher1d{env.x=1}
     ax.set_xticks(np.arange(len(envs)), envs, rotation=30 if tilt else 0, ha="right" if tilt else "center")
     ax.set_ylabel("normalized score R (95% CI)")
     ax.set_title(

@@ -5,15 +5,11 @@ from __future__ import annotations
 import logging
 import math
 import sys
+import time
+from collections.abc import Callable
 
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 log = logging.getLogger("evoctl.progress")
 
@@ -21,45 +17,88 @@ log = logging.getLogger("evoctl.progress")
 class ProgressReporter:
     def __init__(
         self,
-        total: int,
+        left: dict[str, int],
         done: int = 0,
         title: str = "train",
-        phases: tuple[str, ...] = ("ppo",),
         sections: int | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ):
-        """phases: those the run has ("ppo", and "pgpe" where the low level trains); sections: the run's,
-        shown as "s4/8" for section index 3 (counted from 1, as "section 4/8 done" and checkpoint 4 are)."""
+        """left: the simulator steps each phase of the run has still to step ("ppo", and "pgpe" where the low
+        level trains); done: those stepped before (a resume's); sections: the run's, shown as "s4/8" for
+        section index 3 (counted from 1, as "section 4/8 done" and checkpoint 4 are).
+
+        The bar draws on stderr, shown only where stderr is a terminal; while it runs, the log's own
+        console handlers (Hydra's, on stdout) write through rich, above the bar, where they would otherwise
+        draw over it."""
+        console = Console(stderr=True)
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),
             MofNCompleteColumn(),
             TextColumn("{task.fields[status]}"),
             TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            disable=not sys.stderr.isatty(),
+            TextColumn("ETA {task.fields[eta]}"),
+            console=console,
+            disable=not console.is_terminal,
+            redirect_stdout=sys.stdout.isatty(),  # into a file, stdout is not the bar's terminal
         )
-        self._task = self._progress.add_task(title, total=total, completed=done, status="compiling")
+        self._left = {phase: int(steps) for phase, steps in left.items()}
+        self._total = done + sum(self._left.values())
+        self._task = self._progress.add_task(
+            title, total=self._total, completed=done, status="compiling", eta="after compilation"
+        )
         self._title = title
         self._sections = sections
-        self._total = total
-        self._phases = set(phases)
+        self._clock = clock
         self._compiled: set[tuple[str, int]] = set()  # (phase, chunk steps) seen: compiled in this process
-        self._timed_phases: set[str] = set()
-        self._timed_steps = 0
-        self._timed_seconds = 0.0
+        self._timed: dict[str, list[float]] = {}  # phase -> [steps, seconds] of its chunks without compiling
+        self._last: float | None = None  # the clock at the last update
+        self._between = [0.0, 0]  # seconds outside the chunks since the first update, and the steps meanwhile
+        self._moved: list[tuple[logging.StreamHandler, object]] = []
 
     def __enter__(self):
+        streams = sys.stdout, sys.stderr
         self._progress.__enter__()
+        for handler in logging.getLogger().handlers:
+            if type(handler) is not logging.StreamHandler:  # a FileHandler is one too
+                continue
+            for before, now in zip(streams, (sys.stdout, sys.stderr), strict=True):
+                if handler.stream is before and now is not before:  # rich's proxy, printing above the bar
+                    self._moved.append((handler, handler.setStream(now)))
         return self
 
     def __exit__(self, *exc):
+        for handler, stream in reversed(self._moved):
+            handler.setStream(stream)
+        self._moved.clear()
         return self._progress.__exit__(*exc)
 
     def includes_compile(self, phase: str, steps: int, compiled: bool = False) -> bool:
         """Whether `update`, called next with this chunk, counts its time as including the compilation: the
         phase's first chunk of `steps` in this process, unless `compiled` (ahead, on another thread)."""
         return (phase, steps) not in self._compiled and not compiled
+
+    def eta(self) -> str:
+        """The time left: each phase's steps left at its own rate (chunks that compiled left out), plus the
+        time between chunks (checkpoint saves, the host's work) at its rate per step so far; "~" while a
+        phase with steps left has no timed chunk yet (the other phases' rate stands in for it)."""
+        left = sum(self._left.values())
+        if not left:
+            return "0 s, then the final evaluation"
+        timed = [rate for rate in self._timed.values() if rate[1] > 0]
+        if not timed:
+            return "after compilation"
+        overall = sum(s for s, _ in timed) / sum(t for _, t in timed)
+        rough = False
+        seconds = 0.0
+        for phase, steps in self._left.items():
+            if steps:
+                rate = self._timed.get(phase)
+                rough |= rate is None or rate[1] <= 0
+                seconds += steps / (overall if rate is None or rate[1] <= 0 else rate[0] / rate[1])
+        gaps, gap_steps = self._between
+        seconds += left * gaps / gap_steps if gap_steps else 0.0
+        return f"{'~' * rough}{seconds:.0f} s"
 
     def update(
         self,
@@ -71,29 +110,26 @@ class ProgressReporter:
         seconds: float,
         compiled: bool = False,
     ) -> None:
-        """After a chunk of `steps` simulator steps that took `seconds`. The ETA is the steps left at the
-        mean rate of the chunks so far, leaving out each phase's first chunk of each size in this process
-        (it includes the compilation) unless `compiled` says the phase was compiled before the chunk began
-        (ahead, on another thread); marked "~" until every phase has a timed chunk."""
+        """After a chunk of `steps` simulator steps of `phase` that took `seconds`; the chunk's time counts
+        toward the phase's rate unless it included the compilation (`includes_compile`)."""
+        now = self._clock()
         compiling = self.includes_compile(phase, steps, compiled)
         self._compiled.add((phase, steps))
         if not compiling:
-            self._timed_phases.add(phase)
-            self._timed_steps += steps
-            self._timed_seconds += seconds
+            rate = self._timed.setdefault(phase, [0, 0.0])
+            rate[0] += steps
+            rate[1] += seconds
+        if self._last is not None:
+            self._between[0] += max(now - self._last - seconds, 0.0)
+            self._between[1] += steps
+        self._last = now
+        self._left[phase] = max(self._left.get(phase, 0) - steps, 0)
         what = "return" if phase == "ppo" else "fitness"
         shown = f"{value:.3f}" if math.isfinite(value) else "n/a"
         rate = steps / max(seconds, 1e-9)
         of = "" if self._sections is None else f"/{self._sections}"
         status = f"{phase} s{section + 1}{of} {what} {shown} {rate / 1e3:.1f}k sim steps/s"
         status += " (incl. compile)" if compiling else ""
-        self._progress.update(self._task, completed=sim_steps, status=status)
-        left = self._total - sim_steps
-        if not left:
-            eta = "0 s"
-        elif self._timed_seconds > 0:
-            rough = "~" * (not self._phases <= self._timed_phases)
-            eta = f"{rough}{left * self._timed_seconds / self._timed_steps:.0f} s"
-        else:
-            eta = "after compilation"
+        eta = self.eta()
+        self._progress.update(self._task, completed=sim_steps, status=status, eta=eta)
         log.info("%s %5.1f%% %s | ETA %s", self._title, 100 * sim_steps / self._total, status, eta)

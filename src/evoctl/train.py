@@ -242,12 +242,19 @@ class Trainer:
         c = self.cfg
         return c.pgpe.pop_size * c.pgpe.rollouts * c.env.episode_sim_steps * c.pgpe.generations
 
+    def sim_steps_left(self, start: int = 0) -> dict[str, int]:
+        """The simulator steps of each phase from section `start` on: every section's PPO updates ("ppo"),
+        and the PGPE phases of the sections that have one ("pgpe", where any is left)."""
+        ppo = self.updates_per_section * self.cfg.ppo.batch_size * self.bilevel.substeps
+        left = {"ppo": (self.cfg.budget.sections - start) * ppo}
+        if pgpe_phases := sum(k >= start for k in self.pgpe_sections):
+            left["pgpe"] = pgpe_phases * self.pgpe_sim_steps_per_section()
+        return left
+
     def total_sim_steps(self, start: int = 0) -> int:
         """The simulator steps of the whole run (from section `start` on): every section's PPO updates, and
         its PGPE phase if any."""
-        ppo = self.updates_per_section * self.cfg.ppo.batch_size * self.bilevel.substeps
-        pgpe_phases = sum(k >= start for k in self.pgpe_sections)
-        return (self.cfg.budget.sections - start) * ppo + pgpe_phases * self.pgpe_sim_steps_per_section()
+        return sum(self.sim_steps_left(start).values())
 
 
 @functools.cache
@@ -1056,10 +1063,9 @@ def _train_in(
     metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
     stop.closers.append(metrics_log.close)
     progress = ProgressReporter(
-        total_sim,
+        trainer.sim_steps_left(start),
         done=counters["sim_steps"],
         title=f"{cfg.env.name}/{cfg.lowlevel.name}",
-        phases=("ppo", "pgpe") if pgpe_left else ("ppo",),
         sections=sections,
     )
     final_alpha = jnp.float32(trainer.alpha(1.0))
@@ -1259,7 +1265,10 @@ def _train_in(
     }
     if primary:
         plot_learning_curves(
-            run_dir / "metrics.csv", run_dir / "curves.png", f"{cfg.env.name} / {cfg.lowlevel.name}"
+            run_dir / "metrics.csv",
+            run_dir / "curves.png",
+            f"{cfg.env.name} / {cfg.lowlevel.name}",
+            cfg.env.episode_sim_steps,
         )
         # last: resume=auto reads it as "complete"
         checkpoint.write_json(run_dir / checkpoint.SUMMARY_FILE, summary)
