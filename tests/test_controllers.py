@@ -10,7 +10,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from evoctl.catalog import LOWLEVEL_NAMES, LOWLEVEL_OPTIONS  # noqa: E402
+from evoctl.catalog import LOWLEVEL_NAMES, LOWLEVEL_OPTIONS, TRAINABLE_LOWLEVELS  # noqa: E402
 from evoctl.config import EnvConfig, LowLevelConfig, TrainConfig  # noqa: E402
 from evoctl.controllers import (  # noqa: E402
     CONTROLLERS,
@@ -63,7 +63,7 @@ def test_registry_holds_the_ten_controllers_of_the_spec():
         assert controller.name == name
         assert controller == build_controller(name, JOINTS, OBS_SIZE)
         assert hash(controller) == hash(build_controller(name, JOINTS, OBS_SIZE))  # a safe jit static
-        assert controller.trainable == name.startswith("mlp")
+        assert controller.trainable == name.startswith("mlp") == (name in TRAINABLE_LOWLEVELS)
         assert controller.hl_action_size == (4 if name == "pd_kp" else 2)
         assert controller.substeps == (1 if name == "torque_500hz" else SUBSTEPS)
         params = controller.init(jax.random.key(0))

@@ -3,6 +3,7 @@ subprocess with 4 simulated CPU devices, a budget=smoke EvoControl run whose env
 split 4 ways, compared with the one-device run, and its checkpoints restored and resumed on one device."""
 
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -20,7 +21,7 @@ from omegaconf import OmegaConf
 from evoctl import checkpoint, sharding
 from evoctl.algos.pgpe import PGPEConfig
 from evoctl.algos.ppo import PPOConfig
-from evoctl.config import BudgetConfig, EnvConfig, TrainConfig, to_dict
+from evoctl.config import BudgetConfig, EnvConfig, LowLevelConfig, TrainConfig, to_dict
 from evoctl.train import Trainer
 
 FOUR_DEVICES = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
@@ -35,13 +36,13 @@ LEAF_RTOL, LEAF_ATOL = 1e-4, 1e-5
 PGPE_RTOL = 1e-6
 
 
-def smoke_config(devices=None, pop_size=8):
+def smoke_config(devices=None, pop_size=8, ppo_chunks=1):
     """budget=smoke on reacher1d (conf/budget/smoke.yaml), pop_size 8 so that 4 devices get 2 rows each."""
     return TrainConfig(
         env=EnvConfig(name="reacher1d"),
         ppo=PPOConfig(num_envs=16, num_steps=8, num_minibatches=2, update_epochs=2, hidden_sizes=(32, 32)),
         pgpe=PGPEConfig(pop_size=pop_size, rollouts=2, generations=2),
-        budget=BudgetConfig(name="smoke", hl_steps=1024, sections=2, ppo_chunks=1, eval_episodes=4),
+        budget=BudgetConfig(name="smoke", hl_steps=1024, sections=2, ppo_chunks=ppo_chunks, eval_episodes=4),
         devices=devices,
     )
 
@@ -72,6 +73,9 @@ def test_batch_sizes_the_device_count_does_not_divide_are_named():
     with pytest.raises(ValueError, match=r"^pgpe.pop_size=6 must be divisible by the device count 4"):
         smoke_config(devices=4, pop_size=6)
     assert smoke_config(devices=8).devices == 8  # a saved 8-device config still loads on this 1-device host
+    # a baseline has no population to split: pgpe.pop_size is not its business
+    pd = dataclasses.replace(smoke_config(pop_size=6), lowlevel=LowLevelConfig(name="pd"), devices=4)
+    assert sharding.batch_sizes(pd) == {"ppo.num_envs": 16}
 
 
 def test_the_cli_rejects_more_devices_than_there_are_before_the_batches_they_would_split(tmp_path):
@@ -186,10 +190,11 @@ FOUR_DEVICE_RUN = """
         return state, metrics
 
     sharding.constrain_batch, PPO.train_chunk = recording_constrain_batch, recording_train_chunk
-    cfg = smoke_config(devices=4)
+    cfg = smoke_config(devices=4, ppo_chunks=2)  # two chunks a section: the second takes the first's output
     run_training(cfg, run_dir)
     sharding.constrain_batch, PPO.train_chunk = constrain_batch, train_chunk
     report["inside_pgpe_phase"], report["env_batch_after_chunks"] = inside, after_chunks
+    report["train_chunk_signatures"] = train_chunk._cache_size()
 
     trainer = Trainer(cfg)
     template = sharding.place_train_state(trainer.init(jax.random.PRNGKey(1)), trainer.mesh)
@@ -318,10 +323,14 @@ def test_the_four_device_run_splits_the_population_and_the_env_batch(four_and_on
     assert fitness == {"shape": [8], "devices": 4, "shard_shape": [2]}
     assert report["population"]["devices"] == 4 and report["population"]["spec"] == "P('batch',)"
     assert [s[0] for s in report["population"]["shard_shapes"]] == [2, 2, 2, 2]
-    # the env batch (16 envs) stays split after every PPO chunk: 4 envs a device
-    assert len(report["env_batch_after_chunks"]) == 2
+    # the env batch (16 envs) stays split after every PPO chunk (2 a section): 4 envs a device
+    assert len(report["env_batch_after_chunks"]) == 4
     for obs in report["env_batch_after_chunks"]:
         assert obs["devices"] == 4 and not obs["replicated"] and obs["shard_shapes"] == [[4, 7]] * 4
+    # and every chunk ran one program: a chunk hands its state back in the placed layout, MJX's empty
+    # fields ([16, 0]) included, which a jit returns replicated (when they were placed split, a section's
+    # second chunk compiled again)
+    assert report["train_chunk_signatures"] == 1
     restored = report["restored"]
     assert restored["obs"]["shard_shapes"] == [[4, 7]] * 4
     assert restored["ll_params"]["replicated"] and restored["ll_params"]["devices"] == 4
@@ -333,6 +342,7 @@ def test_the_four_device_run_equals_the_one_device_run_to_rounding(four_and_one)
     _, run4, run1, report = four_and_one
     configs = [checkpoint.restore(run, 2)[1]["config"] for run in (run4, run1)]
     assert configs[0].pop("devices") == 4 and configs[1].pop("devices") is None
+    assert configs[0]["budget"].pop("ppo_chunks") == 2 and configs[1]["budget"].pop("ppo_chunks") == 1
     assert configs[0] == configs[1]  # the CLI's budget=smoke is smoke_config()
     rows4, rows1 = read_rows(run4), read_rows(run1)
     assert [(r["phase"], r["section"]) for r in rows4] == [(r["phase"], r["section"]) for r in rows1]
@@ -415,6 +425,12 @@ TWO_PROCESS_RUN = """
     from evoctl import sharding
     from evoctl.algos.ppo import PPO
     joined = sharding.initialize_distributed()
+    meshes = {{}}  # devices= in a job of 2 processes of 2: unset or the global count; not the local one
+    for devices in (None, 4, 2):
+        try:
+            meshes[str(devices)] = sharding.make_mesh(devices).size
+        except ValueError as err:
+            meshes[str(devices)] = str(err)
     sys.path.insert(0, {tests!r})
     from test_sharding import smoke_config
     from evoctl.train import run_training
@@ -430,6 +446,7 @@ TWO_PROCESS_RUN = """
     summary = run_training(smoke_config(), {run_dir!r})
     print("REPORT " + json.dumps({{
         "joined": joined, "processes": jax.process_count(), "env_batch_after_chunks": after_chunks,
+        "meshes": meshes,
         "summary": summary,
     }}))
 """
@@ -446,6 +463,8 @@ def test_two_slurm_tasks_join_one_mesh_write_their_run_once_and_it_resumes_in_on
     reports = [report_of(out) for out in outputs]
     for report in reports:
         assert report["joined"] and report["processes"] == 2
+        assert report["meshes"]["None"] == report["meshes"]["4"] == 4
+        assert "devices=2: a job of 2 processes shards over all 4 devices" in report["meshes"]["2"]
         # 16 envs over 4 devices of 2 processes, after each of the 2 PPO chunks: each process holds 2 of 4
         assert len(report["env_batch_after_chunks"]) == 2
         for obs in report["env_batch_after_chunks"]:

@@ -92,6 +92,9 @@ LOWLEVEL_NAMES = (
     "mlp_error",
     "mlp_target",
 )
+# Those PGPE trains (the controllers' `trainable`, which tests check this matches): the rest have no
+# population to split over the devices.
+TRAINABLE_LOWLEVELS = ("mlp", "mlp_joint", "mlp_error", "mlp_target")
 
 
 # What `lowlevel.<option>=` may set for each controller: its class's fields but those the timing fixes
@@ -104,7 +107,7 @@ LOWLEVEL_OPTIONS: dict[str, tuple[str, ...]] = {
     "pd_kp": ("kp_scale_min", "kp_scale_max"),
     "torque": (),
     "torque_500hz": (),
-    **dict.fromkeys(("mlp", "mlp_joint", "mlp_error", "mlp_target"), _MLP_OPTIONS),
+    **dict.fromkeys(TRAINABLE_LOWLEVELS, _MLP_OPTIONS),
 }
 
 

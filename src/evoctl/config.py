@@ -19,7 +19,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from evoctl.algos.configs import PGPEConfig, PPOConfig
-from evoctl.catalog import LOWLEVEL_NAMES, SUBSTEPS, check_lowlevel_options, make_options
+from evoctl.catalog import LOWLEVEL_NAMES, SUBSTEPS, TRAINABLE_LOWLEVELS, check_lowlevel_options, make_options
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
 SEED_LIMIT = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits (without x64): seed and seed + 2**32 alias
@@ -190,8 +190,12 @@ def check_divisible(count: int, sizes: dict[str, int]) -> None:
 
 
 def batch_sizes(cfg: TrainConfig) -> dict[str, int]:
-    """The config fields whose axes the mesh splits."""
-    return {"ppo.num_envs": cfg.ppo.num_envs, "pgpe.pop_size": cfg.pgpe.pop_size}
+    """The config fields whose axes the mesh splits: the PPO env batch, and the PGPE population where the
+    low level trains (a baseline has none, whatever `pgpe.pop_size` says)."""
+    sizes = {"ppo.num_envs": cfg.ppo.num_envs}
+    if cfg.lowlevel.name in TRAINABLE_LOWLEVELS:
+        sizes["pgpe.pop_size"] = cfg.pgpe.pop_size
+    return sizes
 
 
 def check_seed(seed: Any, key: str = "seed") -> None:

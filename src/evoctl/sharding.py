@@ -39,10 +39,19 @@ def make_mesh(devices: int | None = None) -> Mesh:
     """The 1-D mesh (axis "batch") of the first `devices` local devices; None: all of them.
 
     With several processes (a multi-host job, see `initialize_distributed`) the mesh spans every device of
-    every process, so `devices` must then be None or this process's device count.
+    every process, so `devices` must then be None or that global count (checked before the local count, so
+    the global count is not refused as more than this process has).
     """
     check_devices(devices)
     local = jax.local_device_count()
+    if jax.process_count() > 1:
+        if devices not in (None, jax.device_count()):
+            raise ValueError(
+                f"devices={devices}: a job of {jax.process_count()} processes shards over all "
+                f"{jax.device_count()} devices of all processes ({local} each); leave devices unset"
+            )
+        chosen = jax.devices()
+        return jax.make_mesh((len(chosen),), (BATCH_AXIS,), axis_types=(AxisType.Auto,), devices=chosen)
     if devices is not None and devices > local:
         hint = ""
         if jax.default_backend() == "cpu":
@@ -54,15 +63,7 @@ def make_mesh(devices: int | None = None) -> Mesh:
             f"devices={devices}, but this process has {local} local "
             f"{jax.default_backend()} device{'s' * (local != 1)}{hint}"
         )
-    if jax.process_count() > 1:
-        if devices not in (None, local):
-            raise ValueError(
-                f"devices={devices}: a job of {jax.process_count()} processes shards over all devices of "
-                f"all processes; leave devices unset (each process has {local})"
-            )
-        chosen = jax.devices()
-    else:
-        chosen = jax.local_devices()[: devices or local]
+    chosen = jax.local_devices()[: devices or local]
     return jax.make_mesh((len(chosen),), (BATCH_AXIS,), axis_types=(AxisType.Auto,), devices=chosen)
 
 
@@ -98,9 +99,15 @@ def ppo_state_shardings(state: PPOState, mesh: Mesh) -> Any:
     `env_state` (sim, obs, reward, done, info, episode_return, keys, and with a start pool starts and
     starts_used: [num_envs, ...]) and the per-env
     return_trace split on axis 0; networks, optimizer, normalizers, key, update_step and the env state's
-    shared fields replicated."""
+    shared fields replicated.
+
+    A leaf of size zero (MJX's empty fields, [num_envs, 0]: `act`, `mocap_pos`, `ten_J` of a model without
+    them) is replicated: a jit hands one back replicated whatever its constraint says, so a split one would
+    give every chunk after a section's first another signature, and a second compilation on N > 1
+    devices."""
     shardings = jax.tree.map(lambda _: replicated(mesh), state)
-    env_state = jax.tree.map(lambda _: batch_sharding(mesh), state.env_state)
+    split = lambda x: replicated(mesh) if 0 in np.shape(x) else batch_sharding(mesh)  # noqa: E731
+    env_state = jax.tree.map(split, state.env_state)
     shared = {name: getattr(shardings.env_state, name) for name in SHARED_ENV_FIELDS}
     return shardings.replace(env_state=env_state.replace(**shared), return_trace=batch_sharding(mesh))
 
