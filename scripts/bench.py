@@ -292,7 +292,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--env", default="ant")
+    parser.add_argument("--env", default=None, help="default: ant (reacher1d with --smoke)")
     parser.add_argument("--lowlevel", default="mlp")
     parser.add_argument("--pop-size", type=int, default=512)
     parser.add_argument("--rollouts", type=int, default=16)
@@ -340,9 +340,10 @@ def main() -> None:
     parser.add_argument("--smoke", action="store_true", help="tiny CPU run: reacher1d, batch 32, 2 updates")
     parser.add_argument("--out", default="bench", help="output prefix: <out>.json and <out>.md")
     args = parser.parse_args()
-    if args.smoke:
-        args.env, args.pop_size, args.rollouts, args.ppo_envs, args.ppo_updates = "reacher1d", 8, 4, 32, 2
+    if args.smoke:  # the sizes only: --env is kept where given
+        args.pop_size, args.rollouts, args.ppo_envs, args.ppo_updates = 8, 4, 32, 2
         args.repeats = 1
+    args.env = args.env or ("reacher1d" if args.smoke else "ant")
     if args.cache_dir:
         jax.config.update("jax_compilation_cache_dir", args.cache_dir)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

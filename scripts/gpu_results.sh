@@ -18,7 +18,10 @@
 # on from its latest checkpoint when its seed is asked for again (resume=auto), and a complete one is not
 # trained again. $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png,
 # curves.png and results.tgz (every log and run directory less its checkpoints, curves.csv in its eval/): the
-# device machine returns at most 8 files.
+# device machine returns at most 8 files. results.tgz is written again as each training ends, and the eval's
+# files as it ends, so a call cut off at its wall limit still returns the runs that finished. An eval that
+# fails or runs out of time leaves none of its files (no earlier call's table passes for this one's), and the
+# script's exit status is the eval's.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
 # 0.9 / JOBS of its memory: one run's compilation (host CPUs) and host work then overlap another's GPU work,
@@ -42,6 +45,14 @@ memory=()
 if [ -z "${XLA_PYTHON_CLIENT_MEM_FRACTION:-}${XLA_CLIENT_MEM_FRACTION:-}" ]; then
   memory=(XLA_PYTHON_CLIENT_MEM_FRACTION="$(awk "BEGIN {print 0.9 / $JOBS}")")
 fi
+snapshot() {  # results.tgz of $W (no checkpoints), replaced whole; one at a time (the trainings end in parallel)
+  (
+    command -v flock > /dev/null && flock 9
+    tar czf "$OUT/results.part" --exclude=checkpoints --exclude='*.pid' --exclude=snapshot.lock -C "$W" . \
+      2> /dev/null  # "file changed as we read it": a run still going; the rest is whole
+    mv -f "$OUT/results.part" "$OUT/results.tgz"
+  ) 9> "$W/snapshot.lock"
+}
 train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name>.log, a line when it ends
   local name=$1 seconds=$2; shift 2
   env XLA_PYTHON_CLIENT_PREALLOCATE=false "${memory[@]}" timeout -k 10 "$seconds" "$PY" -m evoctl train "$@" \
@@ -50,6 +61,7 @@ train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name
   wait $!
   echo "$name: rc $? at $(($(date +%s) - t0)) s"
   rm -f "$W/$name.pid"
+  snapshot
 }
 started=0; stopping=0; stage=0
 reserve() {  # reserve [n]: the eval's time for the runs started so far (+ n more)
@@ -90,12 +102,21 @@ for seed in $SEEDS; do
   done
 done
 wait_for 0
-eval_s=$(left); [ "$eval_s" -ge 1 ] || eval_s=1  # timeout 0 would mean none
+snapshot
+eval_files=(table.md summary.csv aggregate.csv differences.csv episodes.csv scores.png curves.png)
+for f in "${eval_files[@]}"; do rm -f "$W/eval/$f" "$OUT/$f"; done  # a kept WORK's: an earlier call's table
+eval_s=$(($(left) - 5)); [ "$eval_s" -ge 1 ] || eval_s=1  # 5 s kept for the copy; timeout 0 would mean none
 timeout "$eval_s" "$PY" -m evoctl eval runs="$W/runs" episodes="$EPISODES" out="$W/eval" overwrite=true \
   > "$W/eval.log" 2>&1
-echo "eval: rc $? at $(($(date +%s) - t0)) s"
-cat "$W/gpu.txt" "$W/eval/table.md" 2>/dev/null
-grep -h '"wall_s"' "$W"/runs/*/summary.json 2>/dev/null
-cp "$W"/eval/{table.md,summary.csv,aggregate.csv,differences.csv,episodes.csv,scores.png,curves.png} "$OUT"/ 2>/dev/null
-tar czf "$OUT/results.tgz" --exclude=checkpoints -C "$W" .
+eval_rc=$?
+echo "eval: rc $eval_rc at $(($(date +%s) - t0)) s"
+if [ "$eval_rc" -eq 0 ]; then
+  for f in "${eval_files[@]}"; do cp "$W/eval/$f" "$OUT/" 2> /dev/null; done
+fi
+snapshot
+cat "$W/gpu.txt" "$W/eval/table.md" 2> /dev/null
+for f in "$W"/runs/*/summary.json; do
+  [ -f "$f" ] && echo "$(basename "$(dirname "$f")"): $(grep -h '"wall_s"' "$f")"
+done
 ls "$OUT"
+exit "$eval_rc"

@@ -17,6 +17,9 @@
 # Options: --envs (default: all 14), --methods (all 10), --seeds (0,1,2), comma-separated; --budget (paper),
 # --episodes (128), --out (table3/<date and time>). Any other word goes to `evoctl train` as a Hydra
 # override (e.g. pgpe.pop_size=256). EVOCTL names the command (default evoctl).
+#
+# The same command with the same --out goes on after an interruption: the runs that finished are skipped,
+# those cut off resume from their latest checkpoint (resume=auto), and the eval is written again over all.
 set -euo pipefail
 
 envs="ant,halfcheetah,hopper,humanoid,humanoidstandup,inverted_pendulum,inverted_double_pendulum,pusher,reacher,swimmer,walker2d,reacher1d,safety_reacher,safety_halfcheetah"
@@ -41,7 +44,9 @@ while (($#)); do
 done
 
 EVOCTL=${EVOCTL:-evoctl}
+rc=0  # a failed job ends the sweep (Hydra's); the eval still scores the runs there are, and the status says so
 $EVOCTL train -m "env=$envs" "lowlevel=$methods" "seed=$seeds" "budget=$budget" \
-  "hydra.sweep.dir=$out/runs" ${extra[@]+"${extra[@]}"}  # (an empty array under set -u: bash < 4.4)
-$EVOCTL eval "runs=$out/runs" "episodes=$episodes" "out=$out/eval"
-cat "$out/eval/table.md"
+  "hydra.sweep.dir=$out/runs" resume=auto ${extra[@]+"${extra[@]}"} || rc=$?  # (${extra[@]+}: bash < 4.4)
+$EVOCTL eval "runs=$out/runs" "episodes=$episodes" "out=$out/eval" overwrite=true || rc=$?
+cat "$out/eval/table.md" 2> /dev/null || true
+exit "$rc"

@@ -67,6 +67,25 @@ def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
     assert not any("checkpoints" in name for name in names)
 
 
+def test_gpu_results_returns_no_earlier_table_when_its_eval_fails(tmp_path):
+    """A kept WORK holds an earlier call's table; this call starts no run (too little time) and its eval
+    fails: $OUT gets results.tgz but no table, and the script's exit status is the eval's."""
+    stale = tmp_path / "work" / "eval"
+    stale.mkdir(parents=True)
+    (stale / "table.md").write_text("| an earlier call's table |\n")
+    (stale / "episode_cache.csv").write_text("kept\n")
+    proc = run_gpu_script(
+        "gpu_results.sh", tmp_path, timeout=300, ENVS="reacher1d", METHODS="pd", SEEDS="0",
+        RUN_S="100000", EPISODES="oops", BUDGET_S="200",
+    )  # fmt: skip
+    assert proc.returncode != 0 and "reacher1d-pd-seed0: not started" in proc.stdout, proc.stdout
+    assert "an earlier call's table" not in proc.stdout
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["results.tgz"]
+    assert not (stale / "table.md").exists() and (stale / "episode_cache.csv").read_text() == "kept\n"
+    with tarfile.open(tmp_path / "out" / "results.tgz") as tgz:
+        assert "./eval.log" in tgz.getnames()
+
+
 def test_determinism_script_finds_the_cpu_reproducible():
     proc = run_python(
         str(SCRIPTS / "determinism.py"),
