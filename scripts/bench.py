@@ -313,8 +313,8 @@ def main() -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE[,KEY=VALUE]",  # scalar values: a list's commas would split it
-        help="also time the PPO phase with these ppo.* values (repeatable), e.g. start_pool=false: an A/B "
-        "in one process; with lean_carry=true also BiLevelEnv.lean_carry (lean_carry=true,substep_unroll=4)",
+        help="also time the PPO phase with these ppo.* values (repeatable), e.g. start_pool=false or "
+        "lean_carry=false,substep_unroll=4: an A/B in one process",
     )
     parser.add_argument(
         "--substep-unroll",
@@ -328,8 +328,8 @@ def main() -> None:
     parser.add_argument(
         "--lean-carry",
         action="store_true",
-        help="also time the PGPE and PPO phases with BiLevelEnv.lean_carry (only the MJX leaves a step reads "
-        "carried through the substep scan; experimental)",
+        help="also time the PGPE phase with BiLevelEnv.lean_carry (only the MJX leaves a step reads carried "
+        "through the substep scan), and the PPO phase with it (ppo.lean_carry, on by default)",
     )
     parser.add_argument("--no-pgpe", action="store_true", help="skip the PGPE phase")
     parser.add_argument(
@@ -405,12 +405,8 @@ def main() -> None:
     variants = []  # (name, trainer, whether its PGPE phase differs from the plain one's)
     for variant in args.ppo_variant:
         overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in variant.split(","))}
-        # lean_carry=true: the bi-level step's, not a ppo.* key
-        options = {"lean_carry": True} if overrides.pop("lean_carry", False) else {}
         ppo_cfg = dataclasses.replace(cfg.ppo, **overrides)
-        variants.append(
-            (variant, ab_trainer(trainer, dataclasses.replace(cfg, ppo=ppo_cfg), **options), False)
-        )
+        variants.append((variant, ab_trainer(trainer, dataclasses.replace(cfg, ppo=ppo_cfg)), False))
     for unroll in args.substep_unroll:  # the same config, the bi-level step of both phases unrolled
         # the PPO phase's through its config (ppo.substep_unroll), the PGPE phase's (which training keeps
         # at 1) through the Trainer's bi-level step

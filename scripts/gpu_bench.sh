@@ -19,9 +19,9 @@
 # 4. scripts/determinism.py: is the raw physics the same in two processes (determinism), and under
 #    XLA_FLAGS=--xla_gpu_deterministic_ops=true (determinism_ops)?
 # 5. A/Bs in one process: the high-level step's substep scan unrolled by each of UNROLLS (default 2: the PGPE
-#    and PPO phases), and the PPO phase with each of PPO_VARIANTS (default: no start pool, and its rollouts'
-#    scan unrolled 4 and 8, ppo.substep_unroll; a variant's lean_carry=true adds the lean carry), and both
-#    phases with BiLevelEnv.lean_carry
+#    and PPO phases), and the PPO phase with each of PPO_VARIANTS (default: no start pool, the full carry, and
+#    its rollouts' scan unrolled 4, ppo.substep_unroll), and both phases with BiLevelEnv.lean_carry (the PPO
+#    phase's is on by default: ppo.lean_carry)
 # 6. bench.py under XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL (bench_cmdbuf, raw rates
 #    included: the loops as CUDA graphs, launched once per loop, not per kernel), then --no-raw under
 #    --xla_gpu_deterministic_ops=true (bench_detops: what reproducibility costs), then under
@@ -38,7 +38,7 @@ t0=$(date +%s)  # BUDGET_S counts from here, the install included
 OUT=${OUT:-gpu_bench}; ENV=${ENV:-ant}; BUDGET_S=${BUDGET_S:-585}; PY=${PYTHON:-python3}
 read -ra bench_args <<< "${BENCH_ARGS:-}"; read -ra train_args <<< "${TRAIN_ARGS:-}"  # extra words for each
 read -ra det_args <<< "${DET_ARGS:-}"; unrolls=(); for n in ${UNROLLS-2}; do unrolls+=(--substep-unroll "$n"); done
-ppo_variants=(); for v in ${PPO_VARIANTS-start_pool=false substep_unroll=4 substep_unroll=8}; do ppo_variants+=(--ppo-variant "$v"); done
+ppo_variants=(); for v in ${PPO_VARIANTS-start_pool=false lean_carry=false substep_unroll=4}; do ppo_variants+=(--ppo-variant "$v"); done
 STEPS=${STEPS:-}  # empty: every step
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W"

@@ -70,6 +70,11 @@ def test_the_unrolled_substep_scan_steps_as_the_plain_one():
     assert trainer.vec_env.bilevel.unroll == 4 and trainer.bilevel.unroll == 1
     assert _evaluation_config(cfg).ppo.substep_unroll == 1
     assert _training_keys(cfg) == _training_keys(TrainConfig(env=EnvConfig(name="reacher1d")))
+    # ppo.lean_carry (on by default) is the same kind of knob: the PPO rollouts' alone, one method
+    assert trainer.vec_env.bilevel.lean_carry and not trainer.bilevel.lean_carry
+    full = TrainConfig(env=EnvConfig(name="reacher1d"), ppo=PPOConfig(lean_carry=False))
+    assert not Trainer(full).vec_env.bilevel.lean_carry
+    assert _training_keys(full) == _training_keys(TrainConfig(env=EnvConfig(name="reacher1d")))
     plain = trainer.bilevel
     params = trainer.bilevel.controller.init(jax.random.PRNGKey(1))
 

@@ -44,8 +44,8 @@ def test_gpu_bench_runs_every_step_and_returns_few_files(tmp_path):
         BENCH_ARGS="--smoke",
         TRAIN_ARGS="budget=smoke",
         DET_ARGS="--batch 8 --steps 20",
-        # not the default's (no start pool, unroll 4 and 8): minutes of CPU compile; unroll 2's PPO programs
-        # are the unroll=2 variant's, lean_carry=true's the lean_carry variant's, from the cache
+        # not the default's (no start pool, the full carry, unroll 4): minutes of CPU compile; unroll 2's PPO
+        # programs are the unroll=2 variant's, lean_carry=true's (the default) the plain one's, from the cache
         PPO_VARIANTS="substep_unroll=2 lean_carry=true",
         BUDGET_S="900",
     )

@@ -16,4 +16,5 @@ hidden_sizes: [256, 256]  # [ours]: PureJaxRL's continuous-control actor-critic
 normalize_obs: true       # running mean/std of the high-level observation
 normalize_reward: true    # rewards / running std of the discounted return (PureJaxRL NORMALIZE_ENV)
 start_pool: true          # [ours] auto-resets take fresh starts from a pool drawn in one batch when needed
-substep_unroll: 1         # [ours] the rollouts' 16-substep scan unrolled by this (4: +12% PPO phase, H200)
+substep_unroll: 1         # [ours] the rollouts' 16-substep scan unrolled by this (4: +15% PPO phase, H200, +9 s compile)
+lean_carry: true          # [ours] the rollouts' substep scan carries only the MJX leaves a step reads (+16%, H200)

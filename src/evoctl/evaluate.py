@@ -107,7 +107,7 @@ UNTRAINED_BUDGET_KEYS = {
     "pgpe_chunks": BudgetConfig.pgpe_chunks,
 }
 # PPO keys of the same kind: how the PPO rollouts' bi-level step is compiled (its last bits only)
-UNTRAINED_PPO_KEYS = {"substep_unroll": PPOConfig.substep_unroll}
+UNTRAINED_PPO_KEYS = {"substep_unroll": PPOConfig.substep_unroll, "lean_carry": PPOConfig.lean_carry}
 
 
 def evaluation_trainer(cfg: TrainConfig) -> tuple[Trainer, TrainState]:

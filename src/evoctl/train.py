@@ -141,7 +141,8 @@ class Trainer:
 
     @functools.cached_property
     def vec_env(self) -> VecBiLevelEnv:
-        bilevel = dataclasses.replace(self.bilevel, unroll=self.cfg.ppo.substep_unroll)
+        lean = self.cfg.ppo.lean_carry or self.bilevel.lean_carry  # bilevel_options may ask it of both
+        bilevel = dataclasses.replace(self.bilevel, unroll=self.cfg.ppo.substep_unroll, lean_carry=lean)
         return VecBiLevelEnv(bilevel, self.cfg.ppo.num_envs, start_pool=self.cfg.ppo.start_pool)
 
     @functools.cached_property

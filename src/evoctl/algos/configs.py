@@ -43,6 +43,11 @@ class PPOConfig:
     # (BiLevelEnv.unroll): fewer, larger kernel launches for more compile time; the numbers change in their
     # last bits only. The PGPE phase and evaluation keep 1 (unrolled, PGPE's 8192-env step was slower).
     substep_unroll: int = 1
+    # The PPO phase's rollouts carry through the substep scan only the MJX leaves a simulator step reads
+    # (BiLevelEnv.lean_carry): the same steps to float rounding (another fusion). Measured on an H200, ant,
+    # 1024 envs: PPO phase +16% (2.149 -> 2.498 M simulator steps/s), its compile 17.3 -> 13.6 s. The PGPE
+    # phase keeps the full carry (lean, its 8192-env step was 7% slower).
+    lean_carry: bool = True
 
     def __post_init__(self):
         # YAML and OmegaConf hand sequences over as lists; a list field would make the config unhashable
