@@ -1,6 +1,7 @@
 """The `evoctl` entry point: envs table, help, unknown commands, a bad value refused before JAX loads."""
 
 import json
+import os
 import shutil
 
 from evoctl_cli import run_evoctl, run_python
@@ -8,6 +9,7 @@ from evoctl_cli import run_evoctl, run_python
 from evoctl.envs import env_names
 
 evoctl = run_evoctl
+SMOKE = ["budget=smoke", "env=reacher1d"]
 
 
 def test_envs_lists_every_env_with_sizes_and_gains():
@@ -148,6 +150,21 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
         assert "Traceback" not in result.stderr and not (tmp_path / "multirun").exists()
 
 
+def test_a_job_refused_in_a_directory_that_was_there_leaves_it(tmp_path):
+    """A job refused once Hydra has made its run directory (devices= more than there are: JAX counts them)
+    removes that directory if Hydra made it, but not one the user had, empty or the working directory."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    os.utime(mine, (0, 0))  # older than the process: its own time says nothing (the checks probe it)
+    for run_dir, cwd in [(mine, tmp_path), (".", mine), (tmp_path / "new", tmp_path)]:
+        result = evoctl("train", *SMOKE, "devices=2", f"hydra.run.dir={run_dir}", cwd=cwd)
+        assert result.returncode == 1 and "devices=2, but this process has 1" in result.stderr, result.stderr
+    assert mine.is_dir() and not any(mine.iterdir()) and not (tmp_path / "new").exists()
+    # resume=null is the default's fresh run, not a run directory named "null"
+    fresh = evoctl("train", *SMOKE, "resume=null", "--cfg", "job", cwd=tmp_path)
+    assert fresh.returncode == 0 and "resume: null" in fresh.stdout, fresh.stderr
+
+
 def test_a_resume_of_a_path_that_is_no_run_is_refused_before_jax_loads(tmp_path):
     """`resume=` a missing path, a file, a folder without a saved config or with one but nothing training
     writes, a run swept or given overrides the saved config would ignore: refused before JAX and Orbax load
@@ -217,6 +234,9 @@ def test_command_lines_hydra_would_fail_on_or_misread_are_refused_in_one_line_be
         (["-p", "ppo"], "-p ppo selects what --cfg prints; add --cfg job"),
         (["-m", "seed=range(0,-3)"], "seed=range(0,-3): sweeps no value, so no job would run"),
         (["hydra.run.dir=/proc/evoctl/run"], "cannot make directories in /proc"),
+        (["hydra.run.dir="], "hydra.run.dir=: needs a directory (empty or null, Hydra would write the run"),
+        (["-m", "hydra.sweep.dir=null"], "hydra.sweep.dir=null: needs a directory"),
+        (["-m", "seed=0,-1"], "seed=-1: must be an integer in [0, 2**32) (the sweep seed=0,-1)"),
         (["ppo.learning_rate.x=1"], "ppo.learning_rate is a value, not a group of keys"),
         (["env=foo", "--cfg", "job"], "no env 'foo'; the env options: ant,"),  # Hydra's search path block
         (["env=foo", "--help"], "no env 'foo'; the env options: ant,"),  # a traceback of Hydra's

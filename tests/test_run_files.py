@@ -159,3 +159,34 @@ def test_a_stop_line_goes_to_the_log_files_alone_and_never_waits_on_a_held_one(t
     assert (tmp_path / "free.log").read_text() == "evoctl train: interrupted after checkpoint 1\n"
     assert not (tmp_path / "held.log").exists()
     assert capsys.readouterr().out == ""  # not the console's
+
+
+def test_an_installed_copy_inside_another_checkout_records_no_commit(tmp_path):
+    """evoctl installed (not editable) into a virtualenv that sits in some other git checkout: that
+    checkout's commit is not evoctl's, so versions.json records none."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import evoctl
+
+    other = tmp_path / "project"
+    site = other / ".venv" / "site"
+    source = Path(evoctl.__file__).parent
+    shutil.copytree(source, site / "evoctl", ignore=shutil.ignore_patterns("__pycache__"))
+    git = ["git", "-C", str(other), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    (other / "README").write_text("another project\n")
+    subprocess.run([*git, "add", "README"], check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], check=True)
+    script = "from evoctl.train import _source_commit; print('REPORT', _source_commit())"
+    result = subprocess.run(
+        [sys.executable, "-c", script],
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(site), "JAX_PLATFORMS": "cpu", "HOME": str(tmp_path)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "REPORT (None, None)" in result.stdout

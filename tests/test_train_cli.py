@@ -144,15 +144,16 @@ def test_resume_of_a_directory_that_is_not_a_run(tmp_path, files, message):
     assert sorted(p.name for p in run.iterdir()) == sorted(files)  # nothing written into it
 
 
-def test_resume_auto_of_a_finished_run_whose_checkpoints_are_gone_refuses_and_keeps_its_files(tmp_path):
-    """resume=auto (a relaunched sweep) in a run unpacked from gpu_results.sh's results.tgz: not trained again
-    over its results, as resume=<dir> refuses it too."""
+@pytest.mark.parametrize("resume", [["resume=auto"], []])
+def test_a_finished_run_whose_checkpoints_are_gone_is_not_trained_over(tmp_path, resume):
+    """resume=auto (a relaunched sweep), or a fresh run, in a run unpacked from gpu_results.sh's results.tgz:
+    not trained again over its results, as resume=<dir> refuses it too."""
     run = tmp_path / "run"
     run.mkdir()
     files = {"config.yaml": "seed: 0\n", "versions.json": "{}", "summary.json": '{"eval/return": 1.0}'}
     for name, text in files.items():
         (run / name).write_text(text)
-    result = evoctl("train", *SMOKE, "resume=auto", f"hydra.run.dir={run}", cwd=tmp_path, timeout=120)
+    result = evoctl("train", *SMOKE, *resume, f"hydra.run.dir={run}", cwd=tmp_path, timeout=120)
     assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr[-2000:]
     assert "holds a run that finished (summary.json) but whose checkpoints are gone" in result.stderr
     assert {name: (run / name).read_text() for name in files} == files

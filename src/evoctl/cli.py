@@ -352,7 +352,7 @@ def _check_value_types(argv: list[str]) -> None:
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import OmegaConf, ValidationError
 
-    from evoctl.config import TrainSchema, top_level_keys
+    from evoctl.config import TrainSchema, check_seed, top_level_keys
 
     if any(arg in ("-sc", "--shell-completion") for arg in argv):
         return
@@ -380,6 +380,12 @@ def _check_value_types(argv: list[str]) -> None:
         for value in values:
             if isinstance(value, str) and "${" in value:
                 continue
+            if key == "seed" and isinstance(value, int):  # every seed of a sweep (`_sweep_jobs` composes one)
+                try:
+                    check_seed(value)
+                except ValueError as err:
+                    where = f" (the sweep {word})" if len(values) > 1 else ""
+                    raise SystemExit(f"evoctl train: invalid config: {err}{where}") from None
             try:
                 OmegaConf.update(schema, key, value, merge=True)
             except ValidationError as err:
@@ -500,6 +506,11 @@ def _sweep_jobs(overrides: list[str]) -> list[list[str]] | None:
     return kept
 
 
+# The directory hydra.run.dir= (or hydra.sweep.dir=) named, with its entries, where it was there before this
+# process: a refused job's directory among them is the user's, not one Hydra made for it.
+_DIRS_AT_START: dict[Path, set[str]] = {}
+
+
 def _check_output_dirs(argv: list[str]) -> None:
     """`hydra.run.dir=` (or with -m `hydra.sweep.dir=`) at a file, under one, or where no directory can be
     made (no permission, a read-only or special file system): one line, where Hydra's makedirs raises out of
@@ -511,8 +522,18 @@ def _check_output_dirs(argv: list[str]) -> None:
     from evoctl.rundir import why_not_creatable
 
     for arg in argv:
-        if arg.lstrip("+").partition("=")[0] != used or (value := _override_value(arg)) is None:
+        if arg.lstrip("+").partition("=")[0] != used:
             continue
+        if _resume_value(arg) in ("", None):  # Hydra's reading of it: `=`, `=''`, `=null`
+            raise SystemExit(
+                f"evoctl train: {arg}: needs a directory (empty or null, Hydra would write the run into the "
+                "working directory)"
+            )
+        if (value := _override_value(arg)) is None:
+            continue
+        path = Path(value).expanduser().resolve()
+        with contextlib.suppress(OSError):  # what was there before Hydra makes anything: not to discard
+            _DIRS_AT_START[path] = set(os.listdir(path))
         if (why := why_not_creatable(Path(value))) is not None:
             raise SystemExit(f"evoctl train: {arg}: {why}; choose another dir")
 
@@ -568,6 +589,13 @@ def _discard_unused_run_dir() -> None:
     run_dir = Path(hydra_cfg.runtime.output_dir)
     if not run_dir.is_dir() or not {p.name for p in run_dir.iterdir()} <= {HYDRA_FILES_DIR, "train.log"}:
         return
+    resolved = run_dir.resolve()
+    if (
+        resolved in _DIRS_AT_START
+        or run_dir.name in _DIRS_AT_START.get(resolved.parent, ())  # a sweep's job directory, there before
+        or (_CWD_AT_START is not None and resolved == _CWD_AT_START.resolve())
+    ):
+        return  # the user's directory (empty, or with files older than this process), not Hydra's new one
     files = [p for p in run_dir.rglob("*") if p.is_file()]
     if not all(p.stat().st_mtime >= _STARTED for p in files):  # not all of it this process's
         return
@@ -607,8 +635,9 @@ def enable_compilation_cache() -> None:
 def _resume_overrides(argv: list[str]) -> list[str]:
     """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again (with `--cfg job`: print
     the config it goes on with, its saved one)."""
-    resume = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
-    if not resume or resume[-1] == "auto":  # auto: the run's own hydra.run.dir, resumed if it holds one
+    resume = [_resume_value(a) for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
+    # null: a fresh run (the default); auto: the run's own hydra.run.dir, resumed if it holds one
+    if not resume or resume[-1] is None or resume[-1] == "auto":
         return argv
     from evoctl.rundir import check_layout
 
@@ -673,6 +702,20 @@ def _override_value(override: str) -> str | None:
     except Exception:
         return None
     return value if isinstance(value, str) and value and "${" not in value else None
+
+
+def _resume_value(override: str) -> str | None:
+    """An override's value as Hydra's grammar reads it where it is null (None) or a string (quotes removed:
+    `resume='a b'`), else its text as written (where the grammar refuses it, as a sweep job's directory with
+    "=" in its name, or reads a number or a list)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    raw = override.split("=", 1)[1]
+    try:
+        value = OverridesParser.create().parse_override(override).value()
+    except Exception:
+        return raw
+    return value if value is None or isinstance(value, str) else raw
 
 
 def _print_resumed_config(run_dir: Path, overrides: list[str], package: str | None) -> None:

@@ -265,9 +265,13 @@ def _source_commit() -> tuple[str | None, bool | None]:
     even if the checkout moves on meanwhile."""
     source = Path(__file__).resolve().parent
     try:
-        git = lambda *args: subprocess.run(  # noqa: E731
+        run = lambda *args: subprocess.run(  # noqa: E731
             ["git", "-C", str(source), *args], capture_output=True, text=True, timeout=10
-        ).stdout.strip()
+        )
+        # an installed copy inside another checkout (a venv in some project) is not that project's commit
+        if run("ls-files", "--error-unmatch", Path(__file__).name).returncode != 0:
+            return None, None
+        git = lambda *args: run(*args).stdout.strip()  # noqa: E731
         return git("rev-parse", "HEAD") or None, bool(git("status", "--porcelain"))
     except (OSError, subprocess.SubprocessError):
         return None, None
@@ -978,11 +982,13 @@ def _train_in(
     except ValueError as err:
         raise SystemExit(f"evoctl train: {err}") from None
     latest = checkpoint.latest_step(run_dir)
-    if cfg.resume == AUTO_RESUME and latest is None and (run_dir / checkpoint.SUMMARY_FILE).is_file():
-        raise SystemExit(  # as resume=<dir> refuses it (rundir.check_restartable), before anything is written
+    if latest is None and (run_dir / checkpoint.SUMMARY_FILE).is_file():
+        # a fresh run or resume=auto, as resume=<dir> is refused (rundir.check_restartable), before any write
+        nothing = "resume=auto has nothing to resume from, and " if cfg.resume == AUTO_RESUME else ""
+        raise SystemExit(
             f"evoctl train: {run_dir} holds a run that finished ({checkpoint.SUMMARY_FILE}) but whose "
-            "checkpoints are gone: resume=auto has nothing to resume from, and training it again there would "
-            "overwrite its results; move it aside, or train in another directory"
+            f"checkpoints are gone: {nothing}training again there would overwrite its results; move it "
+            "aside, or choose another hydra.run.dir"
         )
     start, meta = 0, None  # meta: that of the checkpoint resumed from, read before the run writes anything
     # resume=auto (a requeued or relaunched sweep job): continue this directory's run if it has a checkpoint
