@@ -31,12 +31,13 @@ def test_unknown_command_lists_the_valid_ones():
     helped = evoctl("--help")
     assert helped.returncode == 0 and "usage: evoctl <command>" in helped.stdout
     assert "usage: evoctl envs" in evoctl("envs", "--help").stdout
-    version = evoctl("--version")
-    assert (
-        version.returncode == 0
-        and version.stdout.startswith("evoctl 0.")
-        and "mujoco-mjx 3." in version.stdout
-    )
+    for args in (["--version"], ["train", "--version"]):  # not Hydra's "Hydra 1.3.8"
+        version = evoctl(*args)
+        assert (
+            version.returncode == 0
+            and version.stdout.startswith("evoctl 0.")
+            and "mujoco-mjx 3." in version.stdout
+        ), args
     extra = evoctl("envs", "--bogus")
     assert extra.returncode == 1 and "evoctl envs: takes no arguments, got: --bogus" in extra.stderr
 

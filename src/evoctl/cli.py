@@ -844,6 +844,9 @@ def main(argv: list[str] | None = None) -> None:
         print(_version_line())
         return
     command, rest = argv[0], argv[1:]
+    if command == "train" and any(a in ("-V", "--version") for a in rest):  # Hydra's would name Hydra's
+        print(_version_line())
+        return
     if command not in COMMANDS:
         raise SystemExit(f"evoctl: unknown command {command!r}; valid: {', '.join(COMMANDS)}\n\n{USAGE}")
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
