@@ -130,6 +130,13 @@ def ppo_rollouts(trainer, state, updates: int, repeats: int) -> tuple[dict, obje
     return figures, compiled
 
 
+def _constraint_rows(data) -> int:
+    """The constraint Jacobian's rows of an MJX Data: in its `_impl` from MJX 3.17 on (`Data.efc_J` is a
+    deprecated passthrough there, and may go), on the Data itself before."""
+    impl = getattr(data, "_impl", None)
+    return (impl if hasattr(impl, "efc_J") else data).efc_J.shape[-2]
+
+
 def ab_trainer(plain: Trainer, cfg: TrainConfig, **bilevel_options) -> Trainer:
     """The Trainer of an A/B variant: `cfg`, with these BiLevelEnv fields (a field of the Trainer, so that it
     is not equal to the plain one and is not handed the plain one's compiled phases), on the plain Trainer's
@@ -373,7 +380,7 @@ def main() -> None:
         "solver": {
             "iterations": int(opt.iterations),
             "ls_iterations": int(opt.ls_iterations),
-            "constraint_rows": state.ppo.env_state.sim.pipeline_state.efc_J.shape[-2],
+            "constraint_rows": _constraint_rows(state.ppo.env_state.sim.pipeline_state),
         },
         "device": str(jax.devices()[0]),
         "device_kind": jax.devices()[0].device_kind,
