@@ -29,6 +29,7 @@ def test_eta_leaves_out_each_phases_first_chunk_and_is_rough_until_every_phase_i
         progress.update(sim, phase, section, value, steps=steps, seconds=seconds)
     lines = [r.getMessage() for r in caplog.records]
     assert "ppo s1/2 return n/a" in lines[0] and "(incl. compile)" in lines[0]  # section index 0: 1 of 2
+    assert " 2 sim steps/s" in lines[0] and " 200 sim steps/s" in lines[3]  # not "0.0k"
     assert "pgpe s2/2 fitness 2.000" in lines[3]
     assert lines[0].endswith("ETA after compilation") and lines[1].endswith("ETA after compilation")
     assert lines[2].endswith("ETA ~6 s")  # PPO's 200 steps left at 100/s, and PGPE's 400 at that rate too
@@ -45,6 +46,7 @@ def test_eta_weighs_each_phase_by_its_own_steps_left_and_counts_the_time_between
     clock.now += 2.0 + 1.0
     progress.update(12000, "pgpe", 0, 1.0, steps=10000, seconds=1.0, compiled=True)
     lines = [r.getMessage() for r in caplog.records]
+    assert " 100 sim steps/s" in lines[0] and " 10.0k sim steps/s" in lines[1]
     assert lines[0].endswith("ETA ~430 s")  # 3000 PPO and 40,000 PGPE steps, all at PPO's 100/s
     assert lines[1].endswith("ETA 40 s")  # 3000/100 + 30,000/10,000 s, and 33,000 steps at 2 s a 10,000
     clock.now += 2.0 + 30.0

@@ -128,8 +128,15 @@ class ProgressReporter:
         shown = f"{value:.3f}" if math.isfinite(value) else "n/a"
         rate = steps / max(seconds, 1e-9)
         of = "" if self._sections is None else f"/{self._sections}"
-        status = f"{phase} s{section + 1}{of} {what} {shown} {rate / 1e3:.1f}k sim steps/s"
+        status = f"{phase} s{section + 1}{of} {what} {shown} {_rate(rate)} sim steps/s"
         status += " (incl. compile)" if compiling else ""
         eta = self.eta()
         self._progress.update(self._task, completed=sim_steps, status=status, eta=eta)
         log.info("%s %5.1f%% %s | ETA %s", self._title, 100 * sim_steps / self._total, status, eta)
+
+
+def _rate(per_s: float) -> str:
+    """A rate in 3 or 4 figures: 45, 12.3k, 11.57M."""
+    if per_s >= 1e6:
+        return f"{per_s / 1e6:.2f}M"
+    return f"{per_s / 1e3:.1f}k" if per_s >= 1e3 else f"{per_s:.0f}"
