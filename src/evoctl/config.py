@@ -282,6 +282,15 @@ def check_new_run(cfg: TrainConfig) -> None:
             f"pgpe.stdev_max_change={cfg.pgpe.stdev_max_change!r}: must be < 1 for a new run (at 1 a stdev "
             "can reach 0 in one generation, and PGPE stop searching)"
         )
+    # an anneal option the schedule does not read, set away from its default: the run would ignore it
+    unread = {"value": "fixed", "steps": "step"}  # each option, and the schedule that reads it
+    for option, reader in unread.items():
+        value, default = getattr(cfg.anneal, option), getattr(AnnealConfig, option)
+        if cfg.anneal.schedule != reader and value != default:
+            raise ValueError(
+                f"anneal.{option}={value!r} is read by anneal={reader} alone, and "
+                f"anneal={cfg.anneal.schedule} would ignore it: add anneal={reader}, or drop anneal.{option}"
+            )
 
 
 def to_train_config(cfg: DictConfig | dict) -> TrainConfig:
