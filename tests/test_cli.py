@@ -141,6 +141,10 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
     # a sweep whose later job is bad: refused before its first trains (Hydra would end the sweep there)
     for sweep, message in [
         (["ppo.learning_rate=1e-3,-1"], "(the sweep's job budget=smoke ppo.learning_rate=-1): "),
+        (  # resume=null: the default's fresh runs, checked as they are
+            ["ppo.learning_rate=1e-3,-1", "resume=null"],
+            "(the sweep's job budget=smoke ppo.learning_rate=-1 resume=null): ",
+        ),
         (
             ["lowlevel=mlp,pd", "lowlevel.hidden_sizes=[128,128]", "seed=0,1"],
             "(the sweep's job budget=smoke lowlevel=pd lowlevel.hidden_sizes=[128,128] seed=0): "

@@ -72,7 +72,6 @@ def test_on_a_terminal_the_log_prints_through_the_bar_and_gets_its_stream_back(m
     rich's proxy (above the bar), which would otherwise draw over them."""
     import sys
 
-    monkeypatch.setenv("FORCE_COLOR", "1")  # rich: stderr is a terminal
     handler = logging.StreamHandler(sys.stderr)
     file_handler = logging.FileHandler("/dev/null", delay=True)
     root = logging.getLogger()
@@ -80,13 +79,17 @@ def test_on_a_terminal_the_log_prints_through_the_bar_and_gets_its_stream_back(m
     root.addHandler(file_handler)
     try:
         before = handler.stream
-        with ProgressReporter({"ppo": 10}, title="t"):
+        with ProgressReporter({"ppo": 10}, title="t", terminal=True):
             assert sys.stderr is not before and handler.stream is sys.stderr  # rich's proxy
             assert file_handler.stream is None  # a file stays a file
         assert handler.stream is before and sys.stderr is before
     finally:
         root.removeHandler(handler)
         root.removeHandler(file_handler)
+    # FORCE_COLOR (rich's "a terminal") with stderr not one: no bar, nothing redirected
+    monkeypatch.setenv("FORCE_COLOR", "1")
+    with ProgressReporter({"ppo": 10}, title="t") as progress:
+        assert progress._progress.disable and sys.stderr is before
 
 
 def test_a_phase_says_whether_its_first_call_ran_it_compiled_ahead():

@@ -444,7 +444,7 @@ def _check_composed_configs(argv: list[str]) -> None:
     ):
         return
     resume = [o for o in args.overrides if o.lstrip("+~").startswith("resume=")]
-    if resume and (not args.multirun or any(_override_value(o) != "auto" for o in resume)):
+    if resume and (not args.multirun or any(_resume_value(o) not in (None, "auto") for o in resume)):
         return
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf

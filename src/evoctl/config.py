@@ -351,6 +351,7 @@ ADDED_KEYS: dict[tuple[str, ...], Any] = {
     ("ppo", "normalize_reward"): False,
     ("ppo", "start_pool"): False,
     ("budget", "pgpe_chunks"): 1,  # a run saved before it had its PGPE phase in one piece
+    ("ppo", "lean_carry"): False,  # its PPO rollouts carried the full state (before 2026-12-24)
 }
 
 

@@ -22,15 +22,17 @@ class ProgressReporter:
         title: str = "train",
         sections: int | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        terminal: bool | None = None,
     ):
         """left: the simulator steps each phase of the run has still to step ("ppo", and "pgpe" where the low
         level trains); done: those stepped before (a resume's); sections: the run's, shown as "s4/8" for
         section index 3 (counted from 1, as "section 4/8 done" and checkpoint 4 are).
 
-        The bar draws on stderr, shown only where stderr is a terminal; while it runs, the log's own
+        The bar draws on stderr, shown only where stderr is a terminal (`terminal`: None asks stderr; rich's
+        FORCE_COLOR does not count, lest a log file get the bar's codes); while it runs, the log's own
         console handlers (Hydra's, on stdout) write through rich, above the bar, where they would otherwise
         draw over it."""
-        console = Console(stderr=True)
+        console = Console(stderr=True, force_terminal=sys.stderr.isatty() if terminal is None else terminal)
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),

@@ -81,8 +81,9 @@ class BiLevelEnv:
     leaves), not the derived fields each step recomputes. Those are then not written out on every step; in
     the state returned they are the high-level step's input's (stale: nothing outside env.step may read
     them). XLA:CPU counts 17% fewer ops per simulator step on ant (`scripts/step_ops.py`: 381 -> 318); the
-    numbers change in their last bits only (another fusion). Experimental: not measured on a GPU, off by
-    default (`scripts/bench.py --lean-carry`).
+    numbers change in their last bits only (another fusion). On an H200 it made the PPO phase 16% faster
+    and the PGPE phase 7% slower (docs/performance.md, session 30): the trainer's PPO rollouts use it
+    (`ppo.lean_carry`, on by default), its PGPE phase and evaluation do not.
     """
 
     env: EvoEnv
