@@ -117,3 +117,22 @@ def test_a_checkpoint_of_a_newer_format_is_refused(tmp_path):
         manager.wait_until_finished()
     with pytest.raises(SystemExit, match=f"checkpoint 1 of {tmp_path} was written by a newer evoctl"):
         _checked_meta(TrainConfig(), tmp_path, 1)
+
+
+def test_a_meta_without_its_counters_is_refused_with_the_earlier_checkpoint_named(tmp_path):
+    """A meta that reads but lacks the counters a resume goes on from (`{}`, written over by hand): one line
+    naming it, not a KeyError out of the training loop."""
+    meta = {"format": checkpoint.FORMAT, "config": to_dict(TrainConfig())}
+    with ocp.CheckpointManager((tmp_path / checkpoint.CHECKPOINT_DIR).resolve()) as manager:
+        for step, step_meta in ((1, {**meta, "counters": {"sim_steps": 1}}), (2, meta)):
+            args = ocp.args.Composite(
+                state=ocp.args.StandardSave({"x": np.zeros(2)}), meta=ocp.args.JsonSave(step_meta)
+            )
+            manager.save(step, args=args)
+        manager.wait_until_finished()
+    refusal = "checkpoint 2 of .* does not restore .*its meta has no counters"
+    with pytest.raises(SystemExit, match=refusal) as err:
+        _checked_meta(TrainConfig(), tmp_path, 2)
+    assert "resume from checkpoint 1" in str(err.value)
+    with pytest.raises(SystemExit, match="its meta has no counters ppo_steps, ppo_sim_steps, pgpe_sim_steps"):
+        _checked_meta(TrainConfig(), tmp_path, 1)

@@ -748,8 +748,20 @@ def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
             checkpoint.check_format(meta)
         except ValueError as err:
             raise SystemExit(f"evoctl train: checkpoint {step} of {run_dir} was {err}") from None
+        counters = meta.get("counters")
+        missing = [k for k in COUNTER_KEYS if not isinstance(counters, dict) or k not in counters]
+        if missing:  # a meta that reads but is no checkpoint's: what the resume would crash on
+
+            def read():
+                raise ValueError(f"its meta has no counters {', '.join(missing)}")
+
+            _read_or_explain(run_dir, step, read)
         _check_checkpoint_config(saved, meta, run_dir, step)
     return meta
+
+
+# The step counters a checkpoint's meta carries, which a resume goes on counting from (beside wall_s)
+COUNTER_KEYS = ("ppo_steps", "sim_steps", "ppo_sim_steps", "pgpe_sim_steps")
 
 
 def _config_differences(
@@ -1049,7 +1061,7 @@ def _train_in(
         log.warning(warning)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
     state = sharding.place_train_state(trainer.init(jax.random.PRNGKey(cfg.seed)), trainer.mesh)
-    counters = {"ppo_steps": 0, "sim_steps": 0, "ppo_sim_steps": 0, "pgpe_sim_steps": 0, "wall_s": 0.0}
+    counters = dict.fromkeys(COUNTER_KEYS, 0) | {"wall_s": 0.0}
     resumed_from: list[int] = []  # the checkpoints each later attempt went on from: its wall_s is theirs too
     if start:
         state, meta = _restore_or_explain(run_dir, start, state, meta)
