@@ -297,6 +297,23 @@ def test_bad_runs_are_reported_by_name_and_skipped(evaluated):
 
 
 @pytest.mark.slow
+def test_an_eval_into_an_out_another_eval_is_writing_is_refused(evaluated):
+    """Two evaluations into one out would each rewrite the episode cache from the copy it read: the second
+    is refused while the first holds out/.evoctl-eval.lock, and writes nothing there."""
+    import fcntl
+
+    root, _ = evaluated
+    out = root / "out_locked"
+    out.mkdir()
+    with open(out / evaluate.EVAL_LOCK_FILE, "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running evaluation holds it
+        refused = evoctl("eval", f"runs={root / 'sweep' / PD_RUN}", f"out={out}", cwd=root, timeout=120)
+    assert refused.returncode == 1 and "Traceback" not in refused.stderr
+    assert f"out={out} is in use by another evoctl eval" in refused.stderr
+    assert [p.name for p in out.iterdir()] == [evaluate.EVAL_LOCK_FILE]
+
+
+@pytest.mark.slow
 def test_existing_outputs_are_kept_unless_overwrite(evaluated):
     root, _ = evaluated
     out = root / "out_c"

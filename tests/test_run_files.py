@@ -28,7 +28,7 @@ def test_json_files_are_strict_with_null_for_every_non_finite_number(tmp_path):
         "i": 3,
         "ok": 2.0,
     }
-    assert not path.with_suffix(".json.tmp").exists()  # written through a temporary file, renamed
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # through a temporary file, renamed
 
 
 def test_orbax_metadata_notices_come_once_per_file_as_a_warning(caplog):
@@ -190,3 +190,21 @@ def test_an_installed_copy_inside_another_checkout_records_no_commit(tmp_path):
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "REPORT (None, None)" in result.stdout
+
+
+def test_an_episode_cache_cut_short_is_started_anew(tmp_path, caplog):
+    """evoctl writes episode_cache.csv whole (temp file, fsync, rename): one whose last line is cut short
+    was damaged since (a partial copy), and a number cut inside it would read as another; it is dropped,
+    not read."""
+    import pandas as pd
+
+    from evoctl.episode_cache import CACHE_FILE, COLUMNS, EpisodeCache
+
+    row = {name: "x" for name in COLUMNS} | {"episode": 0, "return": -370.4453430175781, "violations": 0.0}
+    checkpoint.write_csv(tmp_path / CACHE_FILE, pd.DataFrame([row], columns=list(COLUMNS)))
+    assert len(EpisodeCache(tmp_path).frame) == 1
+    text = (tmp_path / CACHE_FILE).read_text()
+    (tmp_path / CACHE_FILE).write_text(text[: text.index("-370.4") + len("-370.4")])  # cut in a number
+    with caplog.at_level(logging.WARNING):
+        assert EpisodeCache(tmp_path).frame.empty
+    assert "its last line is cut short" in caplog.text and "starting it anew" in caplog.text

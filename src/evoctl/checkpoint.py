@@ -299,11 +299,24 @@ def _strict(value: Any) -> Any:
     return value
 
 
+def _durable_replace(tmp: Path, path: Path) -> None:
+    """`tmp` renamed over `path` once its bytes are on disk (fsync), so that a crash of the machine, not only
+    a kill, leaves the old file or the new one, never an empty one under the new name."""
+    with tmp.open("rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
 def write_text(path: Path, text: str) -> None:
-    """Atomic text write (temp file + rename): a kill leaves the last complete version."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    """Atomic text write (temp file + rename; the temp file removed if the write fails): a kill leaves the
+    last complete version."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        _durable_replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -317,7 +330,7 @@ def write_csv(path: Path, frame) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         frame.to_csv(tmp, index=False)
-        os.replace(tmp, path)
+        _durable_replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

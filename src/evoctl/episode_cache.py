@@ -21,6 +21,7 @@ import hashlib
 import json
 import logging
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +116,10 @@ class EpisodeCache:
         if not self.path.exists():
             return
         try:
+            with self.path.open("rb") as f:  # evoctl writes it whole: a cut-short one was damaged since
+                f.seek(max(f.seek(0, os.SEEK_END) - 1, 0))
+                if f.read(1) != b"\n":
+                    raise ValueError("its last line is cut short")
             text = {name: str for name in (KEY_COLUMN, "env", "method", "run_dir", *FLOAT_COLUMNS)}
             frame = pd.read_csv(self.path, dtype=text, keep_default_na=False)
             missing = set(COLUMNS) - set(frame.columns)

@@ -752,6 +752,35 @@ def main(argv: Sequence[str]) -> None:
         run(*prepared)
 
 
+EVAL_LOCK_FILE = ".evoctl-eval.lock"
+
+
+@contextlib.contextmanager
+def _holding(out: Path):
+    """An exclusive `flock` on out/.evoctl-eval.lock for the evaluation: two at once into one `out` would
+    each rewrite the episode cache from the copy it read, losing the other's rollouts, and leave whichever
+    outputs ended last. A second is refused at once; on a filesystem without flock, none is held. The lock
+    goes with the process (the file stays: deleting it would race with the next opener)."""
+    import fcntl
+
+    try:
+        lock = open(out / EVAL_LOCK_FILE, "a+")  # noqa: SIM115 -- closed by the with below
+    except OSError as err:
+        why = err.strerror or err
+        raise SystemExit(f"evoctl eval: cannot write {out / EVAL_LOCK_FILE} ({why})") from None
+    with lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SystemExit(
+                f"evoctl eval: out={out} is in use by another evoctl eval; wait for it to end, or choose "
+                "another out="
+            ) from None
+        except OSError:  # no flock here (NFS without lockd, Lustre without -o flock): unguarded
+            pass
+        yield
+
+
 def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], problems: list[str]) -> None:
     """Evaluates the runs of a checked command line (`eval_args.prepare`) into args.out."""
     try:
@@ -760,7 +789,7 @@ def run(args: EvalArgs, fixed: pd.DataFrame | None, run_dirs: list[Path], proble
         raise SystemExit(f"evoctl eval: out={args.out}: cannot create it ({err.strerror or err})") from None
     # Muted to the end of the process: a corrupt checkpoint's abandoned reads print until it exits.
     checkpoint.mute_read_failures()
-    with _reporting(args.out) as progress:
+    with _holding(args.out), _reporting(args.out) as progress:
         log.info(
             "%d run(s), %d episodes each, seed %d%s -> %s",
             len(run_dirs),
