@@ -444,7 +444,7 @@ def _check_composed_configs(argv: list[str]) -> None:
     ):
         return
     resume = [o for o in args.overrides if o.lstrip("+~").startswith("resume=")]
-    if resume and (not args.multirun or any(_resume_value(o) not in (None, "auto") for o in resume)):
+    if resume and (not args.multirun or any(_string_or_null(o) not in (None, "auto") for o in resume)):
         return
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
@@ -524,7 +524,7 @@ def _check_output_dirs(argv: list[str]) -> None:
     for arg in argv:
         if arg.lstrip("+").partition("=")[0] != used:
             continue
-        if _resume_value(arg) in ("", None):  # Hydra's reading of it: `=`, `=''`, `=null`
+        if _string_or_null(arg) in ("", None):  # Hydra's reading of it: `=`, `=''`, `=null`
             raise SystemExit(
                 f"evoctl train: {arg}: needs a directory (empty or null, Hydra would write the run into the "
                 "working directory)"
@@ -635,7 +635,7 @@ def enable_compilation_cache() -> None:
 def _resume_overrides(argv: list[str]) -> list[str]:
     """`resume=<run_dir>`: check it is a run, and write Hydra's outputs into it again (with `--cfg job`: print
     the config it goes on with, its saved one)."""
-    resume = [_resume_value(a) for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
+    resume = [_string_or_null(a) for a in argv if a.lstrip("+").startswith("resume=")]  # +, ++: the same
     # null: a fresh run (the default); auto: the run's own hydra.run.dir, resumed if it holds one
     if not resume or resume[-1] is None or resume[-1] == "auto":
         return argv
@@ -704,7 +704,7 @@ def _override_value(override: str) -> str | None:
     return value if isinstance(value, str) and value and "${" not in value else None
 
 
-def _resume_value(override: str) -> str | None:
+def _string_or_null(override: str) -> str | None:
     """An override's value as Hydra's grammar reads it where it is null (None) or a string (quotes removed:
     `resume='a b'`), else its text as written (where the grammar refuses it, as a sweep job's directory with
     "=" in its name, or reads a number or a list)."""

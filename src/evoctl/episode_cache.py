@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import json
 import logging
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -116,12 +116,11 @@ class EpisodeCache:
         if not self.path.exists():
             return
         try:
-            with self.path.open("rb") as f:  # evoctl writes it whole: a cut-short one was damaged since
-                f.seek(max(f.seek(0, os.SEEK_END) - 1, 0))
-                if f.read(1) != b"\n":
-                    raise ValueError("its last line is cut short")
+            written = self.path.read_text()
+            if not written.endswith("\n"):  # evoctl writes it whole: a cut-short one was damaged since
+                raise ValueError("its last line is cut short")
             text = {name: str for name in (KEY_COLUMN, "env", "method", "run_dir", *FLOAT_COLUMNS)}
-            frame = pd.read_csv(self.path, dtype=text, keep_default_na=False)
+            frame = pd.read_csv(io.StringIO(written), dtype=text, keep_default_na=False)
             missing = set(COLUMNS) - set(frame.columns)
             if missing:
                 raise ValueError(f"no column {', '.join(sorted(missing))}")

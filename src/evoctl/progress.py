@@ -87,17 +87,13 @@ class ProgressReporter:
         left = sum(self._left.values())
         if not left:
             return "0 s, then the final evaluation"
-        timed = [rate for rate in self._timed.values() if rate[1] > 0]
+        timed = {phase: (steps, s) for phase, (steps, s) in self._timed.items() if s > 0}
         if not timed:
             return "after compilation"
-        overall = sum(s for s, _ in timed) / sum(t for _, t in timed)
-        rough = False
-        seconds = 0.0
-        for phase, steps in self._left.items():
-            if steps:
-                rate = self._timed.get(phase)
-                rough |= rate is None or rate[1] <= 0
-                seconds += steps / (overall if rate is None or rate[1] <= 0 else rate[0] / rate[1])
+        overall = sum(steps for steps, _ in timed.values()) / sum(s for _, s in timed.values())
+        rates = {phase: steps / s for phase, (steps, s) in timed.items()}
+        seconds = sum(steps / rates.get(phase, overall) for phase, steps in self._left.items())
+        rough = any(steps and phase not in rates for phase, steps in self._left.items())
         gaps, gap_steps = self._between
         seconds += left * gaps / gap_steps if gap_steps else 0.0
         return f"{'~' * rough}{seconds:.0f} s"

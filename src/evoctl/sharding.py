@@ -51,8 +51,7 @@ def make_mesh(devices: int | None = None) -> Mesh:
                 f"{jax.device_count()} devices of all processes ({local} each); leave devices unset"
             )
         chosen = jax.devices()
-        return jax.make_mesh((len(chosen),), (BATCH_AXIS,), axis_types=(AxisType.Auto,), devices=chosen)
-    if devices is not None and devices > local:
+    elif devices is not None and devices > local:
         hint = ""
         if jax.default_backend() == "cpu":
             hint = (
@@ -63,7 +62,8 @@ def make_mesh(devices: int | None = None) -> Mesh:
             f"devices={devices}, but this process has {local} local "
             f"{jax.default_backend()} device{'s' * (local != 1)}{hint}"
         )
-    chosen = jax.local_devices()[: devices or local]
+    else:
+        chosen = jax.local_devices()[: devices or local]
     return jax.make_mesh((len(chosen),), (BATCH_AXIS,), axis_types=(AxisType.Auto,), devices=chosen)
 
 

@@ -662,18 +662,20 @@ def _read_or_explain(run_dir: Path, step: int, read: Callable[[], Any]) -> Any:
         unmute()
         return result
     except Exception as err:  # left muted: the failed reads go on printing for a while, and the run ends
-        earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
-        where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
-        advice = (
-            f"if it is damaged, move {where} aside to resume from checkpoint {earlier[-1]} "
-            f"(complete: {earlier})"
-            if earlier
-            else "there is no earlier checkpoint to go back to"
-        )
-        raise SystemExit(
-            f"evoctl train: checkpoint {step} of {run_dir} does not restore "
-            f"({checkpoint.brief_error(err)}); {advice}"
-        ) from None
+        raise _not_restoring(run_dir, step, checkpoint.brief_error(err)) from None
+
+
+def _not_restoring(run_dir: Path, step: int, why: str) -> SystemExit:
+    """The refusal of checkpoint `step`, which does not restore for `why`, naming the earlier one to go
+    back to."""
+    earlier = [s for s in checkpoint.complete_steps(run_dir) if s < step]
+    where = run_dir / checkpoint.CHECKPOINT_DIR / str(step)
+    advice = (
+        f"if it is damaged, move {where} aside to resume from checkpoint {earlier[-1]} (complete: {earlier})"
+        if earlier
+        else "there is no earlier checkpoint to go back to"
+    )
+    return SystemExit(f"evoctl train: checkpoint {step} of {run_dir} does not restore ({why}); {advice}")
 
 
 # Keys that split a run into jitted calls without changing what it computes (bit for bit, tested)
@@ -751,11 +753,7 @@ def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
         counters = meta.get("counters")
         missing = [k for k in COUNTER_KEYS if not isinstance(counters, dict) or k not in counters]
         if missing:  # a meta that reads but is no checkpoint's: what the resume would crash on
-
-            def read():
-                raise ValueError(f"its meta has no counters {', '.join(missing)}")
-
-            _read_or_explain(run_dir, step, read)
+            raise _not_restoring(run_dir, step, f"ValueError: its meta has no counters {', '.join(missing)}")
         _check_checkpoint_config(saved, meta, run_dir, step)
     return meta
 
@@ -1054,9 +1052,10 @@ def _train_in(
     done = meta["counters"]["sim_steps"] if start and meta is not None else 0
     # a resume: what is left, counted from its sections (the counters of a run saved before a rule that
     # changed the count, as `pgpe_sections`, would not subtract)
-    left = trainer.total_sim_steps(start)
+    left_by_phase = trainer.sim_steps_left(start)
+    left = sum(left_by_phase.values())
     total_sim = done + left
-    pgpe_left = any(k >= start for k in trainer.pgpe_sections)
+    pgpe_left = "pgpe" in left_by_phase
     if warning := long_on_cpu_warning(left, jax.default_backend()):
         log.warning(warning)
     log.info("sharding the env batch and the PGPE population over %s", sharding.describe_mesh(trainer.mesh))
@@ -1082,7 +1081,7 @@ def _train_in(
     metrics_log = MetricsLog(run_dir, keep_sections_below=start, enabled=primary, purge_step=purge)
     stop.closers.append(metrics_log.close)
     progress = ProgressReporter(
-        trainer.sim_steps_left(start),
+        left_by_phase,
         done=counters["sim_steps"],
         title=f"{cfg.env.name}/{cfg.lowlevel.name}",
         sections=sections,
