@@ -136,3 +136,22 @@ def test_a_meta_without_its_counters_is_refused_with_the_earlier_checkpoint_name
     assert "resume from checkpoint 1" in str(err.value)
     with pytest.raises(SystemExit, match="its meta has no counters ppo_steps, ppo_sim_steps, pgpe_sim_steps"):
         _checked_meta(TrainConfig(), tmp_path, 1)
+
+
+def test_a_checkpoint_of_another_batch_is_refused_naming_the_leaf(tmp_path):
+    """Orbax restores a leaf at the shape it was saved with, whatever the template says: a checkpoint of
+    another `ppo.num_envs` (its meta edited, or config.yaml's) must stop at the restore, in one line naming
+    the leaf, not later inside a jitted step."""
+    cfg = TrainConfig()
+    state = Trainer(cfg).init(jax.random.PRNGKey(0))
+    saver = checkpoint.RunCheckpointer(tmp_path)
+    saver.save(1, sharding.to_host(state), {"counters": {}})
+    saver.close()
+    wider = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=2 * cfg.ppo.num_envs))
+    template = jax.eval_shape(Trainer(wider).init, jax.random.PRNGKey(0))
+    n = cfg.ppo.num_envs
+    refusal = rf"its leaf \.ppo\.\S+ has shape \({n},\S* where this config has \({2 * n},"
+    with pytest.raises(ValueError, match=refusal):
+        restore_train_state(tmp_path, 1, template)
+    restored, _ = restore_train_state(tmp_path, 1, jax.eval_shape(Trainer(cfg).init, jax.random.PRNGKey(0)))
+    np.testing.assert_array_equal(restored.ppo.env_state.obs, state.ppo.env_state.obs)

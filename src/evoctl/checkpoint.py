@@ -144,8 +144,20 @@ def _to_saveable(state: Any) -> dict[str, Any]:
 
 
 def _from_saved(saved: dict[str, Any], template: Any) -> Any:
-    leaves, treedef = jax.tree.flatten(template)
-    restored = [saved.get(f"leaf_{i:05d}", leaf) for i, leaf in enumerate(leaves)]
+    """The template's tree with the saved leaves in it, each checked against the template's shape: Orbax
+    restores a leaf at the shape it was saved with, so a checkpoint of another config (another
+    `ppo.num_envs`, a meta edited by hand) would otherwise restore silently and fail later, deep inside a
+    jitted step."""
+    paths_leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    restored = []
+    for i, (path, leaf) in enumerate(paths_leaves):
+        got = saved.get(f"leaf_{i:05d}", leaf)
+        if tuple(np.shape(got)) != tuple(np.shape(leaf)):
+            raise ValueError(
+                f"its leaf {jax.tree_util.keystr(path)} has shape {tuple(np.shape(got))} where this config "
+                f"has {tuple(np.shape(leaf))}: a checkpoint of another config"
+            )
+        restored.append(got)
     return jax.tree.unflatten(treedef, restored)
 
 

@@ -659,12 +659,12 @@ def write_outputs(
     args.reference; variants: `variant_configs`; mismatched: `scores.mismatched_budgets` (None with a
     reference=, whose J_best's budget is not seen)."""
     episodes = episodes.sort_values(["env", "method", "seed", "run_dir", "episode"], kind="stable")
-    episodes.to_csv(args.out / "episodes.csv", index=False)
-    summary.to_csv(args.out / "summary.csv", index=False)
+    checkpoint.write_csv(args.out / "episodes.csv", episodes)
+    checkpoint.write_csv(args.out / "summary.csv", summary)
     aggregate = scores.aggregate_scores(summary, episodes)
-    aggregate.to_csv(args.out / "aggregate.csv", index=False)
+    checkpoint.write_csv(args.out / "aggregate.csv", aggregate)
     differences = scores.compute_differences(episodes, summary)
-    differences.to_csv(args.out / "differences.csv", index=False)
+    checkpoint.write_csv(args.out / "differences.csv", differences)
     at = "" if args.checkpoint is None else f", checkpoint {args.checkpoint} of each run"
     title = f"Normalized evaluation scores R ({args.episodes} episodes per checkpoint, seed={args.seed}{at})"
     table = scores.format_table(summary, title, args.reference, origin, differences, aggregate, args.episodes)
@@ -681,10 +681,10 @@ def write_outputs(
         )
     if mismatched is not None and (note := budget_note(mismatched)):
         table = f"{table.rstrip()}\n\n{note}\n"
-    (args.out / "table.md").write_text(table)
+    checkpoint.write_text(args.out / "table.md", table)
     plot_scores(summary, args.out / "scores.png", fixed_references=args.reference is not None)
     curves = scores.compute_learning_curves(list(_training_metrics(episodes)))
-    curves.to_csv(args.out / "curves.csv", index=False)
+    checkpoint.write_csv(args.out / "curves.csv", curves)
     written = list(OUTPUT_FILES)
     for name, x in (("curves.png", "ppo_sim_steps"), ("curves_sim_steps.png", "sim_steps")):
         if curves.empty:  # no scored run has its metrics.csv: no stale figure of an earlier call either

@@ -1037,7 +1037,7 @@ def _train_in(
         # a stop between config.yaml and versions.json would leave a folder that `resume=` takes for no run
         with stop.deferred():
             if not resuming:
-                OmegaConf.save(OmegaConf.create(to_dict(cfg)), run_dir / checkpoint.CONFIG_FILE)
+                checkpoint.write_text(run_dir / checkpoint.CONFIG_FILE, OmegaConf.to_yaml(to_dict(cfg)))
             record_environment(run_dir)
             if resuming:  # to train again: a summary there is of an end this run no longer has (its final
                 # checkpoint moved aside); kept, a stop before the new end would pass the run for complete
