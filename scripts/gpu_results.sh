@@ -94,7 +94,8 @@ for seed in $SEEDS; do
     for method in $METHODS; do
       wait_for $((JOBS - 1))
       name=$env-$method-seed$seed
-      if [ -f "$W/runs/$name/summary.json" ]; then  # complete in a kept WORK: eval reads it cached (earlier)
+      # complete in a kept WORK, whatever TRAIN_ARGS it ran with (one WORK per variant): eval reads it cached
+      if [ -f "$W/runs/$name/summary.json" ]; then
         echo "$name: complete in WORK, not started"; continue
       fi
       avail=$(($(left) - $(reserve 1)))
