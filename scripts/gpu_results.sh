@@ -15,11 +15,11 @@
 # eval scores as unfinished (n_unfinished in summary.csv, † in table.md). With WORK kept between calls on a warm
 # machine (SEEDS=0, then "0 1", then "0 1 2", the same WORK), the eval scores every run in WORK, and those it
 # has rolled out before come from its episode cache (docs/evaluation.md); a run that a call cut off left
-# unfinished in WORK goes on from its latest checkpoint when its seed is asked for again (resume=auto), and a complete one is neither
-# started nor counted at EVAL_RUN_S (each run WORK held counts 3 s: in session 31, on an H100, an eval of 9
-# runs, 6 of them cached, took 32 s; before, the complete runs of SEEDS="0 1" held back 4 of seed 1's six).
-# $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and
-# results.tgz (every log and run directory less its checkpoints, curves.csv in its eval/): the
+# unfinished in WORK goes on from its latest checkpoint when its seed is asked for again (resume=auto), and a
+# complete one is neither started nor counted at EVAL_RUN_S (each run WORK held counts 3 s: in session 31, on
+# an H100, an eval of 9 runs, 6 of them cached, took 32 s; before, the complete runs of SEEDS="0 1" held back 4
+# of seed 1's six). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png,
+# curves.png and results.tgz (every log and run directory less its checkpoints, curves.csv in its eval/): the
 # device machine returns at most 8 files. results.tgz is written again as each training ends, and the eval's
 # files as it ends, so a call cut off at its wall limit still returns the runs that finished. An eval that
 # fails or runs out of time leaves none of its files (no earlier call's table passes for this one's), and the
