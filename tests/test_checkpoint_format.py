@@ -29,6 +29,7 @@ from evoctl.train import Trainer, _check_same_run, _checked_meta, restore_train_
         ("ppo", "start_pool", True, False),
         ("budget", "pgpe_chunks", 2, 1),
         ("ppo", "lean_carry", True, False),
+        ("anneal", "end", 0.875, 1.0),  # an older run's schedule ended with training
     ],
 )
 def test_a_config_saved_before_a_key_existed_gets_the_value_it_ran_with(group, key, ours, ran_with):

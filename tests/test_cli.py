@@ -122,6 +122,7 @@ def test_a_bad_value_is_refused_before_jax_loads(tmp_path):
         "pgpe.stdev_max_change=1",  # a new run's rule (config.check_new_run)
         "anneal.value=0.3",  # anneal=fixed's option, which anneal=linear (the default) would ignore
         "anneal=fixed anneal.steps=8",
+        "anneal=none anneal.end=0.875",  # linear's, cosine's and step's option
     ]
     for bad in [*bad_values, "seed=-1 devices=1"]:  # a devices= given: counted by JAX only if the rest passes
         args = ["budget=smoke", "env=reacher1d", *bad.split(), f"hydra.run.dir={tmp_path / 'run'}"]

@@ -687,6 +687,12 @@ def test_method_names_mark_non_linear_anneals_of_evocontrol_only():
     assert method_name(cfg("mlp", schedule="fixed", value=1)) == "mlp[fixed=1]"
     assert method_name(cfg("mlp", schedule="step", steps=3)) == "mlp[step=3]"
     assert method_name(cfg("pd", schedule="none")) == "pd"  # baselines run at alpha = 1 anyway
+    # an anneal that ends before training does: named, with the schedule where it is not linear
+    assert method_name(cfg("mlp", end=0.875)) == "mlp[end=0.875]"
+    assert method_name(cfg("mlp", schedule="cosine", end=0.75)) == "mlp[cosine,end=0.75]"
+    assert method_name(cfg("mlp", schedule="step", steps=3, end=0.5)) == "mlp[step=3,end=0.5]"
+    assert method_name(cfg("mlp", end=1 / 3)) == f"mlp[end={1 / 3!r}]"
+    assert method_name(cfg("torque", end=0.5)) == "torque"
 
 
 def test_variant_labels_name_the_fewest_keys_that_tell_the_configs_apart():

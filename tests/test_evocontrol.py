@@ -125,6 +125,28 @@ def test_each_anneal_preset_gives_its_schedule(preset, expected):
     assert [pd.alpha(p) for p in (0.0, 0.5, 1.0)] == [1.0] * 3  # a baseline runs its PD alone
 
 
+def test_an_anneal_that_ends_early_gives_the_last_sections_the_mlp_alone():
+    """anneal.end = (K - 1) / K: alpha reaches 0 one section early, so the last section's PPO phase trains
+    the high level against the MLP alone (SPEC's schedule, end 1, never does); each schedule that anneals
+    reads p as p / end; none and fixed do not read it, and a new run is refused one set there."""
+    k = 8
+    linear = AnnealConfig(end=(k - 1) / k)
+    ppo_alphas = [linear.alpha(i / k) for i in range(k)]  # section i's PPO phase
+    np.testing.assert_allclose(ppo_alphas, [1 - i / (k - 1) for i in range(k)], atol=1e-12)
+    assert ppo_alphas[-1] == 0.0 and linear.alpha(1.0) == 0.0
+    assert AnnealConfig().alpha((k - 1) / k) == 1 / k  # the default: the last PPO phase at 1/K
+    cosine = AnnealConfig(schedule="cosine", end=0.5)
+    assert cosine.alpha(0.25) == pytest.approx(0.5) and cosine.alpha(0.5) == cosine.alpha(0.9) == 0.0
+    step = AnnealConfig(schedule="step", steps=2, end=0.5)
+    assert [step.alpha(p) for p in (0.0, 0.2, 0.25, 0.5, 1.0)] == [1.0, 1.0, 0.5, 0.0, 0.0]
+    for bad in (0.0, -0.5, 1.5):
+        with pytest.raises(ValueError, match=r"anneal.end must be in \(0, 1\]"):
+            AnnealConfig(end=bad)
+    with pytest.raises(ValueError, match=r"anneal.end=0.875 is read by anneal=linear/cosine/step alone"):
+        check_new_run(dataclasses.replace(tiny_config(), anneal=AnnealConfig(schedule="none", end=0.875)))
+    check_new_run(dataclasses.replace(tiny_config(), anneal=AnnealConfig(schedule="cosine", end=0.875)))
+
+
 def test_the_step_schedule_lands_on_its_plateaus_at_every_section():
     """alpha(k / K) of `step` is 1 − floor(k·steps / K) / steps exactly: in floats, (k / K)·steps can fall
     just below a whole number (k = 15, K = steps = 22), which missed a plateau for one section."""

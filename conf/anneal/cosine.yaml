@@ -1,2 +1,3 @@
 # alpha schedule, see evoctl.config.AnnealConfig (SPEC §5).
 schedule: cosine
+end: 1.0    # the training progress at which alpha reaches 0 (0.875 = (K-1)/K: the last PPO phase at alpha 0)

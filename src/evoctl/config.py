@@ -90,12 +90,16 @@ class AnnealConfig:
     """alpha (the PD share of the low-level torque) over training progress p in [0, 1] (SPEC §5).
 
     linear: 1 - p; cosine: (1 + cos(pi p)) / 2; step: 1 - floor(p * steps) / steps; none: 0 throughout
-    (the "no PD pre-training" ablation); fixed: `value` throughout.
+    (the "no PD pre-training" ablation); fixed: `value` throughout. `end`: the progress at which linear,
+    cosine and step reach alpha 0, p read as min(p / end, 1) (1: at the end of training, SPEC §5; with
+    1 - 1/K, (K - 1)/K, the last section's PPO phase trains the high level against the MLP alone, which
+    SPEC's schedule never does).
     """
 
     schedule: str = "linear"
     value: float = 0.5
     steps: int = 4
+    end: float = 1.0
 
     def __post_init__(self):
         if self.schedule not in ANNEAL_SCHEDULES:
@@ -104,9 +108,11 @@ class AnnealConfig:
             raise ValueError(f"anneal.value must be in [0, 1], got {self.value!r}")
         if self.steps <= 0:
             raise ValueError(f"anneal.steps must be a positive int, got {self.steps!r}")
+        if not 0.0 < self.end <= 1.0:
+            raise ValueError(f"anneal.end must be in (0, 1], got {self.end!r}")
 
     def alpha(self, progress: float) -> float:
-        p = min(max(progress, 0.0), 1.0)
+        p = min(max(progress / self.end, 0.0), 1.0)
         match self.schedule:
             case "linear":
                 return 1.0 - p
@@ -283,13 +289,14 @@ def check_new_run(cfg: TrainConfig) -> None:
             "can reach 0 in one generation, and PGPE stop searching)"
         )
     # an anneal option the schedule does not read, set away from its default: the run would ignore it
-    unread = {"value": "fixed", "steps": "step"}  # each option, and the schedule that reads it
-    for option, reader in unread.items():
+    readers = {"value": ("fixed",), "steps": ("step",), "end": ("linear", "cosine", "step")}
+    for option, schedules in readers.items():
         value, default = getattr(cfg.anneal, option), getattr(AnnealConfig, option)
-        if cfg.anneal.schedule != reader and value != default:
+        if cfg.anneal.schedule not in schedules and value != default:
             raise ValueError(
-                f"anneal.{option}={value!r} is read by anneal={reader} alone, and "
-                f"anneal={cfg.anneal.schedule} would ignore it: add anneal={reader}, or drop anneal.{option}"
+                f"anneal.{option}={value!r} is read by anneal={'/'.join(schedules)} alone, and "
+                f"anneal={cfg.anneal.schedule} would ignore it: add anneal={schedules[0]}, or drop "
+                f"anneal.{option}"
             )
 
 
@@ -352,6 +359,7 @@ ADDED_KEYS: dict[tuple[str, ...], Any] = {
     ("ppo", "start_pool"): False,
     ("budget", "pgpe_chunks"): 1,  # a run saved before it had its PGPE phase in one piece
     ("ppo", "lean_carry"): False,  # its PPO rollouts carried the full state (before 2026-12-24)
+    ("anneal", "end"): 1.0,  # its schedule ended with training (before 2026-12-24, session 31)
 }
 
 

@@ -56,17 +56,27 @@ class RunError(Exception):
 
 
 def method_name(cfg: TrainConfig) -> str:
-    """The low level's name; an EvoControl variant with a non-linear anneal adds it: `mlp[none]`,
-    `mlp[fixed=0.5]`, `mlp[step=4]`. The baselines run at alpha = 1 whatever the schedule: left out. The
-    name is all that tells anneals apart (`_training_keys` leaves them out), so a fixed value is written in
-    full where 6 digits would merge two: `mlp[fixed=0.5000001]`."""
+    """The low level's name; an EvoControl variant with a non-linear anneal, or one that ends before training
+    does, adds it: `mlp[none]`, `mlp[fixed=0.5]`, `mlp[step=4]`, `mlp[end=0.875]`, `mlp[cosine,end=0.875]`.
+    The baselines run at alpha = 1 whatever the schedule: left out. The name is all that tells anneals apart
+    (`_training_keys` leaves them out), so a number is written in full where 6 digits would merge two:
+    `mlp[fixed=0.5000001]`."""
     name, anneal = cfg.lowlevel.name, cfg.anneal
-    if not scores.is_evocontrol(name) or anneal.schedule == "linear":
+    if not scores.is_evocontrol(name):
         return name
-    value = f"{anneal.value:g}"
-    value = value if float(value) == anneal.value else repr(float(anneal.value))
-    detail = {"fixed": f"={value}", "step": f"={anneal.steps}"}.get(anneal.schedule, "")
-    return f"{name}[{anneal.schedule}{detail}]"
+    parts = []
+    if anneal.schedule != "linear":
+        detail = {"fixed": f"={_in_full(anneal.value)}", "step": f"={anneal.steps}"}.get(anneal.schedule, "")
+        parts.append(f"{anneal.schedule}{detail}")
+    if anneal.end != 1 and anneal.schedule in ("linear", "cosine", "step"):  # none and fixed do not read it
+        parts.append(f"end={_in_full(anneal.end)}")
+    return f"{name}[{','.join(parts)}]" if parts else name
+
+
+def _in_full(number: float) -> str:
+    """`number` in 6 digits where they give it back exactly, else in full."""
+    short = f"{number:g}"
+    return short if float(short) == number else repr(float(number))
 
 
 def _changed_options(cfg: EnvConfig) -> dict[str, Any]:
