@@ -16,14 +16,15 @@
 # machine (SEEDS=0, then "0 1", then "0 1 2", the same WORK), the eval scores every run in WORK, and those it
 # has rolled out before come from its episode cache (docs/evaluation.md); a run that a call cut off left
 # unfinished in WORK goes on from its latest checkpoint when its seed is asked for again (resume=auto), and a
-# complete one is neither started nor counted at EVAL_RUN_S (each run WORK held counts 3 s: in session 31, on
-# an H100, an eval of 9 runs, 6 of them cached, took 32 s; before, the complete runs of SEEDS="0 1" held back 4
-# of seed 1's six). $OUT gets table.md, summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png,
-# curves.png and results.tgz (every log and run directory less its checkpoints, curves.csv in its eval/): the
-# device machine returns at most 8 files. results.tgz is written again as each training ends, and the eval's
-# files as it ends, so a call cut off at its wall limit still returns the runs that finished. An eval that
-# fails or runs out of time leaves none of its files (no earlier call's table passes for this one's), and the
-# script's exit status is the eval's.
+# complete one is not started, and counts 3 s in the reserve where the eval's episode cache holds it (in
+# session 31, on an H100, an eval of 9 runs, 6 of them cached, took 32 s; before, the complete runs of
+# SEEDS="0 1" held back 4 of seed 1's six), EVAL_RUN_S where it does not. The cache is keyed by the code too:
+# a call with other evoctl sources rolls every run out again, beyond this reserve. $OUT gets table.md,
+# summary.csv, aggregate.csv, differences.csv, episodes.csv, scores.png, curves.png and results.tgz (every log
+# and run directory less its checkpoints, curves.csv in its eval/): the device machine returns at most 8 files.
+# results.tgz is written again as each training ends, and the eval's files as it ends, so a call cut off at its
+# wall limit still returns the runs that finished. An eval that fails or runs out of time leaves none of its
+# files (no earlier call's table passes for this one's), and the script's exit status is the eval's.
 #
 # JOBS (default 2) trainings run at once, each its own process on the one GPU, allocating as it needs up to
 # 0.9 / JOBS of its memory: one run's compilation (host CPUs) and host work then overlap another's GPU work,
@@ -39,7 +40,20 @@ EPISODES=${EPISODES:-128}; TRAIN_ARGS=${TRAIN_ARGS:-}; JOBS=${JOBS:-2}
 W=${WORK:-$(mktemp -d)}
 mkdir -p "$OUT" "$W/runs"
 rm -f "$W"/*.pid  # a kept WORK's: those processes are gone
-earlier=$(find "$W/runs" -mindepth 1 -maxdepth 1 -type d | wc -l)  # a kept WORK's runs: eval reads them cached
+# A kept WORK's runs: those its eval has rolled out before come from its episode cache (3 s each); the others,
+# an earlier eval's that failed or ran out of time, are rolled out again (EVAL_RUN_S each)
+cached=0; uncached=0
+for dir in "$W"/runs/*/; do
+  [ -d "$dir" ] || continue
+  if grep -qF "/runs/$(basename "$dir")," "$W/eval/episode_cache.csv" 2> /dev/null; then
+    cached=$((cached + 1))
+  else
+    uncached=$((uncached + 1))
+  fi
+done
+if [ $((cached + uncached)) -gt 0 ]; then
+  echo "runs already in WORK: $((cached + uncached)), $cached of them in the eval's cache"
+fi
 source "$(dirname "$0")/gpu_common.sh"
 # Each training's share of the GPU's memory (the eval after them runs alone, uncapped); a fraction already set
 # under either of JAX's names is kept (setting both is an error).
@@ -67,7 +81,7 @@ train() {  # train <name> <seconds> <overrides...>: one run, its log in $W/<name
 }
 started=0; stopping=0; stage=0
 reserve() {  # reserve [n]: the eval's time for the runs started so far (+ n more)
-  echo $((EVAL_S + EVAL_RUN_S * (started + ${1:-0}) + 3 * earlier))
+  echo $((EVAL_S + EVAL_RUN_S * (started + uncached + ${1:-0}) + 3 * cached))
 }
 signal_runs() {  # signal_runs <signal>: every training still going (its timeout's pid file): TERM to timeout,
   # which passes it on; KILL to its process group (timeout leads one: the training is in it), as timeout dies

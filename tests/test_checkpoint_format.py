@@ -71,6 +71,22 @@ def test_resume_auto_takes_an_older_run_for_the_same_config(tmp_path, key):
         _check_same_run(TrainConfig(), old_run, tmp_path, set())
 
 
+def test_resume_auto_refuses_an_older_run_an_added_key_is_asked_away_from_its_default_for(tmp_path):
+    """`anneal.end=0.875` on the command line over a run saved before the key: the run ended its anneal
+    with training (1), so going on would drop the request silently; at the default it resumes."""
+    saved = to_dict(TrainConfig())
+    del saved["anneal"]["end"]
+    old_run, added = to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
+    _check_same_run(TrainConfig(), old_run, tmp_path, added)
+    asked = dataclasses.replace(TrainConfig(), anneal=dataclasses.replace(TrainConfig().anneal, end=0.875))
+    with pytest.raises(SystemExit, match=r"anneal.end=0.875 \(saved: 1.0\)"):
+        _check_same_run(asked, old_run, tmp_path, added)
+    # lean_carry, whose default (true) is not what an older run ran with (false): at the default, resumed
+    del saved["ppo"]["lean_carry"]
+    old_run, added = to_train_config(upgrade_saved_config(saved)), keys_added_since(saved)
+    _check_same_run(TrainConfig(), old_run, tmp_path, added)
+
+
 def test_resume_auto_takes_a_run_split_into_other_chunks_and_goes_on_with_its_own(tmp_path):
     """ppo_chunks and pgpe_chunks change only where a run reports (bit for bit: test_evocontrol), so a sweep
     relaunched after budget=small's ppo_chunks changed from 2 to 3 still resumes; other budget keys do not."""

@@ -68,26 +68,30 @@ def test_gpu_results_trains_keeps_the_eval_time_and_returns_few_files(tmp_path):
 
 
 def test_gpu_results_returns_no_earlier_table_when_its_eval_fails(tmp_path):
-    """A kept WORK holds an earlier call's table and a complete run; this call starts neither that run nor
-    the other (too little time), and its eval fails: $OUT gets results.tgz but no table, and the script's
-    exit status is the eval's."""
+    """A kept WORK holds an earlier call's table and two complete runs, one in the eval's cache; this call
+    starts neither the one of its seed nor the other (too little time), and its eval fails: $OUT gets
+    results.tgz but no table, and the script's exit status is the eval's."""
     stale = tmp_path / "work" / "eval"
     stale.mkdir(parents=True)
     (stale / "table.md").write_text("| an earlier call's table |\n")
-    (stale / "episode_cache.csv").write_text("kept\n")
-    complete = tmp_path / "work" / "runs" / "reacher1d-torque-seed0"
-    complete.mkdir(parents=True)
-    (complete / "summary.json").write_text("{}\n")
+    cache = "kept,/w/runs/reacher1d-pd-seed1,\n"  # an earlier eval rolled out that run
+    (stale / "episode_cache.csv").write_text(cache)
+    for name in ("reacher1d-torque-seed0", "reacher1d-pd-seed1"):
+        complete = tmp_path / "work" / "runs" / name
+        complete.mkdir(parents=True)
+        (complete / "summary.json").write_text("{}\n")
     proc = run_gpu_script(
         "gpu_results.sh", tmp_path, timeout=300, ENVS="reacher1d", METHODS="torque pd", SEEDS="0",
         RUN_S="100000", EPISODES="oops", BUDGET_S="200",
     )  # fmt: skip
     assert proc.returncode != 0 and "reacher1d-pd-seed0: not started" in proc.stdout, proc.stdout
     assert "reacher1d-torque-seed0: complete in WORK, not started" in proc.stdout, proc.stdout
+    # the reserve counts the cached one at 3 s and the other at EVAL_RUN_S
+    assert "runs already in WORK: 2, 1 of them in the eval's cache" in proc.stdout, proc.stdout
     assert not (tmp_path / "work" / "reacher1d-torque-seed0.log").exists()  # no training was run for it
     assert "an earlier call's table" not in proc.stdout
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["results.tgz"]
-    assert not (stale / "table.md").exists() and (stale / "episode_cache.csv").read_text() == "kept\n"
+    assert not (stale / "table.md").exists() and (stale / "episode_cache.csv").read_text() == cache
     with tarfile.open(tmp_path / "out" / "results.tgz") as tgz:
         assert "./eval.log" in tgz.getnames()
 

@@ -685,8 +685,12 @@ REPORTING_KEYS = {"budget.ppo_chunks", "budget.pgpe_chunks"}
 def _check_same_run(cfg: TrainConfig, saved: TrainConfig, run_dir: Path, added: set[str]) -> None:
     """resume=auto continues the run in its directory only if it is this config's run (but for `devices`,
     this machine's, the `added` keys, which an older run could not have saved, and REPORTING_KEYS, which
-    it goes on with as saved): else stops, naming the keys that differ."""
-    differ = _config_differences(cfg, saved, "saved", skip=added | REPORTING_KEYS)
+    it goes on with as saved): else stops, naming the keys that differ. An added key is passed over only at
+    its default: one the command line sets away from it (`anneal.end=0.875`) asks for what the older run
+    did not do, and would be dropped silently."""
+    ours, defaults = flat_keys(to_dict(cfg)), flat_keys(to_dict(TrainConfig()))
+    asked = {key for key in added if ours.get(key) != defaults.get(key)}
+    differ = _config_differences(cfg, saved, "saved", skip=(added - asked) | REPORTING_KEYS)
     if differ:
         raise SystemExit(
             f"evoctl train: resume=auto: {run_dir} holds a run of another config "
