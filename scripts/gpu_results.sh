@@ -109,7 +109,8 @@ for seed in $SEEDS; do
     for method in $METHODS; do
       wait_for $((JOBS - 1))
       name=$env-$method-seed$seed
-      # complete in a kept WORK, whatever TRAIN_ARGS it ran with (one WORK per variant): eval reads it cached
+      # complete in a kept WORK, whatever TRAIN_ARGS it ran with (one WORK per variant): its eval is in the
+      # reserve already (cached or uncached, above)
       if [ -f "$W/runs/$name/summary.json" ]; then
         echo "$name: complete in WORK, not started"; continue
       fi

@@ -22,6 +22,8 @@ from evoctl.algos.configs import PGPEConfig, PPOConfig
 from evoctl.catalog import LOWLEVEL_NAMES, SUBSTEPS, TRAINABLE_LOWLEVELS, check_lowlevel_options, make_options
 
 ANNEAL_SCHEDULES = ("linear", "cosine", "step", "none", "fixed")
+# Each AnnealConfig option and the schedules that read it (the others ignore it)
+ANNEAL_OPTION_READERS = {"value": ("fixed",), "steps": ("step",), "end": ("linear", "cosine", "step")}
 SEED_LIMIT = 2**32  # jax.random.PRNGKey keeps a seed's low 32 bits (without x64): seed and seed + 2**32 alias
 AUTO_RESUME = "auto"  # resume=auto: continue the job's own directory's run, if it holds one
 
@@ -289,8 +291,7 @@ def check_new_run(cfg: TrainConfig) -> None:
             "can reach 0 in one generation, and PGPE stop searching)"
         )
     # an anneal option the schedule does not read, set away from its default: the run would ignore it
-    readers = {"value": ("fixed",), "steps": ("step",), "end": ("linear", "cosine", "step")}
-    for option, schedules in readers.items():
+    for option, schedules in ANNEAL_OPTION_READERS.items():
         value, default = getattr(cfg.anneal, option), getattr(AnnealConfig, option)
         if cfg.anneal.schedule not in schedules and value != default:
             raise ValueError(

@@ -33,6 +33,7 @@ from evoctl.algos.configs import PPOConfig
 from evoctl.catalog import LOWLEVEL_OPTIONS
 from evoctl.checkpoint import brief_error
 from evoctl.config import (
+    ANNEAL_OPTION_READERS,
     BudgetConfig,
     EnvConfig,
     TrainConfig,
@@ -68,7 +69,7 @@ def method_name(cfg: TrainConfig) -> str:
     if anneal.schedule != "linear":
         detail = {"fixed": f"={_in_full(anneal.value)}", "step": f"={anneal.steps}"}.get(anneal.schedule, "")
         parts.append(f"{anneal.schedule}{detail}")
-    if anneal.end != 1 and anneal.schedule in ("linear", "cosine", "step"):  # none and fixed do not read it
+    if anneal.end != 1 and anneal.schedule in ANNEAL_OPTION_READERS["end"]:
         parts.append(f"end={_in_full(anneal.end)}")
     return f"{name}[{','.join(parts)}]" if parts else name
 

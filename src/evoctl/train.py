@@ -678,6 +678,9 @@ def _not_restoring(run_dir: Path, step: int, why: str) -> SystemExit:
     return SystemExit(f"evoctl train: checkpoint {step} of {run_dir} does not restore ({why}); {advice}")
 
 
+# The step counters a checkpoint's meta carries, which a resume goes on counting from (beside wall_s)
+COUNTER_KEYS = ("ppo_steps", "sim_steps", "ppo_sim_steps", "pgpe_sim_steps")
+
 # Keys that split a run into jitted calls without changing what it computes (bit for bit, tested)
 REPORTING_KEYS = {"budget.ppo_chunks", "budget.pgpe_chunks"}
 
@@ -760,10 +763,6 @@ def _checked_meta(saved: TrainConfig, run_dir: Path, step: int) -> dict | None:
             raise _not_restoring(run_dir, step, f"ValueError: its meta has no counters {', '.join(missing)}")
         _check_checkpoint_config(saved, meta, run_dir, step)
     return meta
-
-
-# The step counters a checkpoint's meta carries, which a resume goes on counting from (beside wall_s)
-COUNTER_KEYS = ("ppo_steps", "sim_steps", "ppo_sim_steps", "pgpe_sim_steps")
 
 
 def _config_differences(
